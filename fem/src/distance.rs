@@ -1,0 +1,165 @@
+//! Closest points between surface primitives, as the weights of an affine combination.
+//!
+//! Every contact distance is `|sum_k w_k x_k|` with the weights of the closest points
+//! (positive on one side, negative on the other). By the envelope theorem the gradient of the
+//! distance is then `w_k r / |r|`, so one representation serves point-point, point-edge,
+//! point-triangle and edge-edge pairs, and whichever of those a pair degenerates to.
+
+use nalgebra::Vector3;
+
+type V = Vector3<f64>;
+
+/// Barycentric weights of the point of triangle `abc` closest to `p` (Ericson, 5.1.5).
+pub fn point_triangle(p: &V, a: &V, b: &V, c: &V) -> [f64; 3] {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return [1.0, 0.0, 0.0];
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return [0.0, 1.0, 0.0];
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return [1.0 - v, v, 0.0];
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return [0.0, 0.0, 1.0];
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return [1.0 - w, 0.0, w];
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return [0.0, 1.0 - w, w];
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let (v, w) = (vb * denom, vc * denom);
+    [1.0 - v - w, v, w]
+}
+
+/// Parameters `(s, t)` of the closest points `p0 + s (p1 - p0)` and `q0 + t (q1 - q0)` of two
+/// segments (Ericson, 5.1.9). Parallel segments get `s` clamped to an end, so that the pair
+/// degenerates to point-edge instead of an ill-conditioned edge-edge.
+pub fn segment_segment(p0: &V, p1: &V, q0: &V, q1: &V) -> (f64, f64) {
+    let (d1, d2, r) = (p1 - p0, q1 - q0, p0 - q0);
+    let (a, e, f) = (d1.norm_squared(), d2.norm_squared(), d2.dot(&r));
+    let tiny = 1e-300;
+    if a <= tiny && e <= tiny {
+        return (0.0, 0.0);
+    }
+    if a <= tiny {
+        return (0.0, (f / e).clamp(0.0, 1.0));
+    }
+    let c = d1.dot(&r);
+    if e <= tiny {
+        return ((-c / a).clamp(0.0, 1.0), 0.0);
+    }
+    let b = d1.dot(&d2);
+    let denom = a * e - b * b;
+    // Nearly parallel: relative to the product of the squared lengths.
+    let mut s = if denom > 1e-10 * a * e { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+    let mut t = (b * s + f) / e;
+    if t < 0.0 {
+        t = 0.0;
+        s = (-c / a).clamp(0.0, 1.0);
+    } else if t > 1.0 {
+        t = 1.0;
+        s = ((b - c) / a).clamp(0.0, 1.0);
+    }
+    (s, t)
+}
+
+/// Whether segment `pq` crosses triangle `abc` (Moller-Trumbore, ends included).
+pub fn segment_crosses_triangle(p: &V, q: &V, a: &V, b: &V, c: &V) -> bool {
+    let dir = q - p;
+    let (e1, e2) = (b - a, c - a);
+    let h = dir.cross(&e2);
+    let det = e1.dot(&h);
+    if det.abs() <= 1e-14 * e1.norm() * e2.norm() * dir.norm() {
+        return false;
+    }
+    let s = p - a;
+    let u = s.dot(&h) / det;
+    if !(0.0..=1.0).contains(&u) {
+        return false;
+    }
+    let qv = s.cross(&e1);
+    let v = dir.dot(&qv) / det;
+    if v < 0.0 || u + v > 1.0 {
+        return false;
+    }
+    let t = e2.dot(&qv) / det;
+    (0.0..=1.0).contains(&t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn closest_on_triangle_by_sampling(p: &V, a: &V, b: &V, c: &V) -> f64 {
+        let mut best = f64::INFINITY;
+        let n = 300;
+        for i in 0..=n {
+            for j in 0..=n - i {
+                let (u, v) = (i as f64 / n as f64, j as f64 / n as f64);
+                best = best.min((a + (b - a) * u + (c - a) * v - p).norm());
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn point_triangle_regions_agree_with_sampling() {
+        let (a, b, c) = (V::new(0.0, 0.0, 0.0), V::new(2.0, 0.1, 0.0), V::new(0.3, 1.5, 0.2));
+        for p in [
+            V::new(0.5, 0.5, 1.0),
+            V::new(-1.0, -1.0, 0.3),
+            V::new(3.0, 0.0, -0.2),
+            V::new(1.5, 1.5, 0.5),
+            V::new(0.1, 3.0, 0.0),
+            V::new(1.0, -1.0, 0.1),
+        ] {
+            let w = point_triangle(&p, &a, &b, &c);
+            assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12 && w.iter().all(|x| *x >= -1e-12));
+            let d = (a * w[0] + b * w[1] + c * w[2] - p).norm();
+            let sampled = closest_on_triangle_by_sampling(&p, &a, &b, &c);
+            assert!(d <= sampled + 1e-12 && sampled - d < 1e-2, "{p:?}: {d} vs {sampled}");
+        }
+    }
+
+    #[test]
+    fn segments_closest_points_including_parallel() {
+        let (s, t) = segment_segment(
+            &V::new(0.0, 0.0, 0.0),
+            &V::new(1.0, 0.0, 0.0),
+            &V::new(0.5, -1.0, 1.0),
+            &V::new(0.5, 1.0, 1.0),
+        );
+        assert!((s - 0.5).abs() < 1e-12 && (t - 0.5).abs() < 1e-12);
+        let (s, t) = segment_segment(
+            &V::new(0.0, 0.0, 0.0),
+            &V::new(1.0, 0.0, 0.0),
+            &V::new(0.2, 1.0, 0.0),
+            &V::new(2.0, 1.0, 0.0),
+        );
+        let d = (V::new(s, 0.0, 0.0) - (V::new(0.2, 1.0, 0.0) + V::new(1.8, 0.0, 0.0) * t)).norm();
+        assert!((d - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn crossing_segments_are_found() {
+        let (a, b, c) = (V::new(0.0, 0.0, 0.0), V::new(1.0, 0.0, 0.0), V::new(0.0, 1.0, 0.0));
+        assert!(segment_crosses_triangle(&V::new(0.2, 0.2, -1.0), &V::new(0.2, 0.2, 1.0), &a, &b, &c));
+        assert!(!segment_crosses_triangle(&V::new(0.2, 0.2, 0.1), &V::new(0.2, 0.2, 1.0), &a, &b, &c));
+        assert!(!segment_crosses_triangle(&V::new(0.8, 0.8, -1.0), &V::new(0.8, 0.8, 1.0), &a, &b, &c));
+    }
+}

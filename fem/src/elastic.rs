@@ -1,0 +1,345 @@
+//! The elastic energy of one body, its gradient and its PSD-projected Hessian.
+//!
+//! With the nodal-pressure formulation the volumetric energy is `sum_a V_a U(J_a)`, where
+//! `J_a` averages the volume ratios of the tetrahedra around node `a`. Its Hessian couples
+//! every pair of nodes that share a neighbour (a two-ring stencil): the price of a linear
+//! tetrahedron that does not lock at `nu = 0.45`. The indefinite part (`U'(J) d^2 J`) is
+//! folded into each element's isotropic Hessian before projection; the rank-one nodal part
+//! `V_a U'' g_a g_a^T` is PSD already.
+
+use crate::isotropic::{SigmaDerivatives, Svd3, Vector9};
+use crate::material::{Formulation, Material};
+use crate::mesh::{Reference, TetMesh};
+use nalgebra::{Matrix3, SMatrix, Vector3};
+
+pub type Matrix12 = SMatrix<f64, 12, 12>;
+
+/// Receives symmetric Hessian blocks: `add(a, b, m)` for `a != b` stands for both `(a, b)`
+/// and `(b, a) = m^T`; `add(a, a, m)` for a diagonal block.
+pub trait HessianSink {
+    fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>);
+}
+
+pub struct Elastic {
+    pub material: Material,
+    pub formulation: Formulation,
+    pub reference: Reference,
+    tets: Vec<[u32; 4]>,
+    /// Tetrahedra around each node (CSR).
+    node_tets_start: Vec<usize>,
+    node_tets: Vec<u32>,
+}
+
+/// What an evaluation produced besides the energy.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ElasticReport {
+    pub energy: f64,
+    pub inverted: usize,
+    pub min_volume_ratio: f64,
+}
+
+impl Elastic {
+    pub fn new(mesh: &TetMesh, material: Material, formulation: Formulation) -> Elastic {
+        let reference = mesh.reference();
+        let mut count = vec![0usize; mesh.nodes.len() + 1];
+        for tet in &mesh.tets {
+            for &n in tet {
+                count[n as usize + 1] += 1;
+            }
+        }
+        for i in 0..mesh.nodes.len() {
+            count[i + 1] += count[i];
+        }
+        let mut fill = count.clone();
+        let mut node_tets = vec![0u32; count[mesh.nodes.len()]];
+        for (t, tet) in mesh.tets.iter().enumerate() {
+            for &n in tet {
+                node_tets[fill[n as usize]] = t as u32;
+                fill[n as usize] += 1;
+            }
+        }
+        Elastic { material, formulation, reference, tets: mesh.tets.clone(), node_tets_start: count, node_tets }
+    }
+
+    pub fn node_count(&self) -> usize {
+        self.reference.nodal_volume.len()
+    }
+
+    fn tets_of(&self, node: usize) -> &[u32] {
+        &self.node_tets[self.node_tets_start[node]..self.node_tets_start[node + 1]]
+    }
+
+    /// Pairs of local nodes `(a, b)`, `a <= b`, that the Hessian couples.
+    pub fn coupled_pairs(&self, out: &mut Vec<(u32, u32)>) {
+        let mut push_pairs = |nodes: &mut Vec<u32>| {
+            nodes.sort_unstable();
+            nodes.dedup();
+            for (i, &a) in nodes.iter().enumerate() {
+                for &b in &nodes[i..] {
+                    out.push((a, b));
+                }
+            }
+        };
+        let mut nodes = Vec::new();
+        match self.formulation {
+            Formulation::Standard => {
+                for tet in &self.tets {
+                    nodes.clear();
+                    nodes.extend_from_slice(tet);
+                    push_pairs(&mut nodes);
+                }
+            }
+            Formulation::NodalPressure => {
+                for a in 0..self.node_count() {
+                    nodes.clear();
+                    for &t in self.tets_of(a) {
+                        nodes.extend_from_slice(&self.tets[t as usize]);
+                    }
+                    push_pairs(&mut nodes);
+                }
+            }
+        }
+    }
+
+    fn deformation_gradient(&self, t: usize, x: &[Vector3<f64>]) -> Matrix3<f64> {
+        let [a, b, c, d] = self.tets[t].map(|n| x[n as usize]);
+        Matrix3::from_columns(&[b - a, c - a, d - a]) * self.reference.dm_inv[t]
+    }
+
+    /// Gradients of the linear shape functions of tetrahedron `t` (reference configuration).
+    fn shape_gradients(&self, t: usize) -> [Vector3<f64>; 4] {
+        let m = &self.reference.dm_inv[t];
+        let g1 = m.row(0).transpose();
+        let g2 = m.row(1).transpose();
+        let g3 = m.row(2).transpose();
+        [-(g1 + g2 + g3), g1, g2, g3]
+    }
+
+    /// Energy; adds the gradient to `gradient` (indexed by local node) and the Hessian to
+    /// `hessian` (with node indices offset by `offset`) when they are given.
+    pub fn evaluate(
+        &self,
+        x: &[Vector3<f64>],
+        mut gradient: Option<&mut [Vector3<f64>]>,
+        mut hessian: Option<(&mut dyn HessianSink, usize)>,
+    ) -> ElasticReport {
+        let m = &self.material;
+        let r = &self.reference;
+        let tet_count = self.tets.len();
+        let mut svds = Vec::with_capacity(tet_count);
+        let mut report = ElasticReport { min_volume_ratio: f64::INFINITY, ..Default::default() };
+        for t in 0..tet_count {
+            let svd = Svd3::new(&self.deformation_gradient(t, x));
+            let j = svd.sigma.product();
+            if j <= 0.0 {
+                report.inverted += 1;
+            }
+            report.min_volume_ratio = report.min_volume_ratio.min(j);
+            svds.push(svd);
+        }
+        // Per-element coefficient of `J_e` in the volumetric energy's first derivative, and
+        // of the volumetric energy itself when it is element-wise.
+        let mut pressure = vec![0.0; tet_count];
+        let mut nodal_j = Vec::new();
+        match self.formulation {
+            Formulation::Standard => {
+                for t in 0..tet_count {
+                    let (u, du, _) = m.volumetric(svds[t].sigma.product());
+                    report.energy += r.volume[t] * u;
+                    pressure[t] = du;
+                }
+            }
+            Formulation::NodalPressure => {
+                nodal_j = (0..self.node_count())
+                    .map(|a| {
+                        let sum: f64 = self
+                            .tets_of(a)
+                            .iter()
+                            .map(|&t| r.volume[t as usize] * svds[t as usize].sigma.product())
+                            .sum();
+                        sum / (4.0 * r.nodal_volume[a])
+                    })
+                    .collect();
+                for (a, &j) in nodal_j.iter().enumerate() {
+                    report.energy += r.nodal_volume[a] * m.volumetric(j).0;
+                }
+                for t in 0..tet_count {
+                    pressure[t] = self.tets[t].iter().map(|&n| m.volumetric(nodal_j[n as usize]).1).sum::<f64>() / 4.0;
+                }
+            }
+        }
+        for t in 0..tet_count {
+            let svd = &svds[t];
+            let volume = SigmaDerivatives::volume(&svd.sigma);
+            let mut d = m.deviatoric(&svd.sigma);
+            report.energy += r.volume[t] * d.psi;
+            d.add_scaled(pressure[t], &volume);
+            if self.formulation == Formulation::Standard {
+                let (_, _, ddu) = m.volumetric(volume.psi);
+                d.hessian += ddu * volume.gradient * volume.gradient.transpose();
+            }
+            let g = self.shape_gradients(t);
+            let nodes = self.tets[t];
+            if let Some(grad) = gradient.as_deref_mut() {
+                let p = svd.compose(&d.gradient) * r.volume[t];
+                for k in 0..4 {
+                    grad[nodes[k] as usize] += p * g[k];
+                }
+            }
+            if let Some((sink, offset)) = hessian.as_mut() {
+                let h = d.hessian_f(svd, true) * r.volume[t];
+                let k12 = expand(&h, &g);
+                for a in 0..4 {
+                    for b in 0..4 {
+                        let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
+                        if na <= nb {
+                            let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
+                            sink.add(na + *offset, nb + *offset, &block);
+                        }
+                    }
+                }
+            }
+        }
+        if let (Formulation::NodalPressure, Some((sink, offset))) = (self.formulation, hessian.as_mut()) {
+            let cofactors: Vec<Matrix3<f64>> =
+                svds.iter().map(|s| s.compose(&SigmaDerivatives::volume(&s.sigma).gradient)).collect();
+            let mut patch: Vec<(u32, Vector3<f64>)> = Vec::new();
+            for a in 0..self.node_count() {
+                // g_a = dJ_a/dx over the nodes of a's patch.
+                patch.clear();
+                let weight = 1.0 / (4.0 * r.nodal_volume[a]);
+                for &t in self.tets_of(a) {
+                    let t = t as usize;
+                    let g = self.shape_gradients(t);
+                    let scale = r.volume[t] * weight;
+                    for k in 0..4 {
+                        let v = cofactors[t] * g[k] * scale;
+                        let n = self.tets[t][k];
+                        match patch.iter_mut().find(|(m, _)| *m == n) {
+                            Some((_, acc)) => *acc += v,
+                            None => patch.push((n, v)),
+                        }
+                    }
+                }
+                patch.sort_unstable_by_key(|(n, _)| *n);
+                let c = r.nodal_volume[a] * m.volumetric(nodal_j[a]).2;
+                for (i, (na, ga)) in patch.iter().enumerate() {
+                    for (nb, gb) in &patch[i..] {
+                        let block = c * ga * gb.transpose();
+                        sink.add(*na as usize + *offset, *nb as usize + *offset, &block);
+                    }
+                }
+            }
+        }
+        report
+    }
+}
+
+/// `D^T H D` for `F = sum_a x_a g_a^T`, with `vec(F)` column-major: `dF_ij/dx_ai = g_a,j`.
+fn expand(h: &SMatrix<f64, 9, 9>, g: &[Vector3<f64>; 4]) -> Matrix12 {
+    // HD: 9x12, column (a, i) = sum_j H[:, i + 3j] g_a,j.
+    let mut hd = SMatrix::<f64, 9, 12>::zeros();
+    for a in 0..4 {
+        for i in 0..3 {
+            let mut col = Vector9::zeros();
+            for j in 0..3 {
+                col += h.column(i + 3 * j) * g[a][j];
+            }
+            hd.set_column(3 * a + i, &col);
+        }
+    }
+    let mut k = Matrix12::zeros();
+    for a in 0..4 {
+        for i in 0..3 {
+            for j in 0..3 {
+                let row = hd.row(i + 3 * j) * g[a][j];
+                let mut target = k.row_mut(3 * a + i);
+                target += row;
+            }
+        }
+    }
+    k
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::generate;
+    use crate::material::Model;
+    use std::collections::BTreeMap;
+
+    /// A dense sink for checking the Hessian against finite differences.
+    struct Dense(BTreeMap<(usize, usize), Matrix3<f64>>);
+
+    impl HessianSink for Dense {
+        fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
+            *self.0.entry((a, b)).or_insert_with(Matrix3::zeros) += m;
+        }
+    }
+
+    fn perturbed(mesh: &TetMesh, amount: f64) -> Vec<Vector3<f64>> {
+        mesh.nodes
+            .iter()
+            .enumerate()
+            .map(|(i, x)| {
+                let s = (i as f64 * 1.618).sin();
+                x + Vector3::new(0.1 * x.y + s, -0.05 * x.z + 0.5 * s * s, 0.08 * x.x - s) * amount
+            })
+            .collect()
+    }
+
+    #[test]
+    fn gradient_and_hessian_match_finite_differences_near_rest() {
+        // Close to rest the projection changes nothing, so the Hessian must be exact.
+        let mesh = generate::block([2.0, 1.5, 1.0], [2, 2, 1]);
+        for formulation in [Formulation::Standard, Formulation::NodalPressure] {
+            for model in [Model::Corotational, Model::NeoHookean] {
+                let e = Elastic::new(&mesh, Material::new(model, 10.0, 0.45), formulation);
+                let x = perturbed(&mesh, 1e-5);
+                let mut grad = vec![Vector3::zeros(); x.len()];
+                let mut dense = Dense(BTreeMap::new());
+                e.evaluate(&x, Some(&mut grad), Some((&mut dense, 0)));
+                let h = 1e-7;
+                for n in 0..x.len() {
+                    for c in 0..3 {
+                        let (mut xp, mut xm) = (x.clone(), x.clone());
+                        xp[n][c] += h;
+                        xm[n][c] -= h;
+                        let fd = (e.evaluate(&xp, None, None).energy - e.evaluate(&xm, None, None).energy) / (2.0 * h);
+                        assert!(
+                            (fd - grad[n][c]).abs() < 1e-6 * (1.0 + grad[n][c].abs()),
+                            "{model:?} {formulation:?} grad"
+                        );
+                        let (mut gp, mut gm) = (vec![Vector3::zeros(); x.len()], vec![Vector3::zeros(); x.len()]);
+                        e.evaluate(&xp, Some(&mut gp), None);
+                        e.evaluate(&xm, Some(&mut gm), None);
+                        for m in 0..x.len() {
+                            let column = (gp[m] - gm[m]) / (2.0 * h);
+                            let block = if m <= n {
+                                dense.0.get(&(m, n)).map(|b| b.column(c).into_owned())
+                            } else {
+                                dense.0.get(&(n, m)).map(|b| b.row(c).transpose())
+                            };
+                            let block = block.unwrap_or_else(Vector3::zeros);
+                            assert!(
+                                (column - block).norm() < 1e-4 * (1.0 + column.norm()),
+                                "{model:?} {formulation:?} hessian {m},{n}: {column} vs {block}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nodal_pressure_energy_is_softer_than_plain_p1_in_volume() {
+        // Jensen: averaging J over nodes can only lower the volumetric energy.
+        let mesh = generate::spherical_shell(5.0, 8.0, 4, 2);
+        let x = perturbed(&mesh, 0.05);
+        let m = Material::new(Model::NeoHookean, 1.0, 0.45);
+        let plain = Elastic::new(&mesh, m, Formulation::Standard).evaluate(&x, None, None).energy;
+        let nodal = Elastic::new(&mesh, m, Formulation::NodalPressure).evaluate(&x, None, None).energy;
+        assert!(nodal < plain && nodal > 0.0, "{nodal} {plain}");
+    }
+}

@@ -1,0 +1,174 @@
+//! Procedural meshes for validation and benchmarks: blocks, and hollow shells extruded from a
+//! cube-sphere, whose resolution and wall thickness are parameters rather than files.
+//!
+//! Shells are layers of prisms split into three tetrahedra by the smallest-index rule
+//! (Dompierre et al. 1999), which makes neighbouring prisms agree on every shared face.
+
+use crate::mesh::{TetMesh, tet_volume};
+use nalgebra::Vector3;
+use std::collections::HashMap;
+
+/// A box `[0, size]` of `cells` hexahedra, each split into six tetrahedra around its main
+/// diagonal (Kuhn), which is conforming because every hexahedron is split the same way.
+pub fn block(size: [f64; 3], cells: [usize; 3]) -> TetMesh {
+    let [nx, ny, nz] = cells;
+    let id = |i: usize, j: usize, k: usize| (i + (nx + 1) * (j + (ny + 1) * k)) as u32;
+    let mut nodes = Vec::new();
+    for k in 0..=nz {
+        for j in 0..=ny {
+            for i in 0..=nx {
+                nodes.push(Vector3::new(
+                    size[0] * i as f64 / nx as f64,
+                    size[1] * j as f64 / ny as f64,
+                    size[2] * k as f64 / nz as f64,
+                ));
+            }
+        }
+    }
+    let mut tets = Vec::new();
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                for axes in [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]] {
+                    let mut c = [i, j, k];
+                    let mut tet = [id(c[0], c[1], c[2]); 4];
+                    for (step, &axis) in axes.iter().enumerate() {
+                        c[axis] += 1;
+                        tet[step + 1] = id(c[0], c[1], c[2]);
+                    }
+                    tets.push(tet);
+                }
+            }
+        }
+    }
+    let mut mesh = TetMesh { nodes, tets };
+    mesh.orient();
+    mesh
+}
+
+/// A closed triangulation of the unit sphere: the cube's six faces with `n x n` cells each,
+/// mapped equi-angularly so the triangles are of similar size.
+pub fn cube_sphere(n: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    let mut index: HashMap<[i64; 3], u32> = HashMap::new();
+    let mut points = Vec::new();
+    let mut triangles = Vec::new();
+    let n = n as i64;
+    let mut id = |p: [i64; 3], points: &mut Vec<Vector3<f64>>| {
+        *index.entry(p).or_insert_with(|| {
+            let t = |c: i64| (std::f64::consts::FRAC_PI_4 * (2.0 * c as f64 / n as f64 - 1.0)).tan();
+            points.push(Vector3::new(t(p[0]), t(p[1]), t(p[2])).normalize());
+            (points.len() - 1) as u32
+        })
+    };
+    for axis in 0..3 {
+        for side in [0, n] {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            for a in 0..n {
+                for b in 0..n {
+                    let corner = |da: i64, db: i64| {
+                        let mut p = [0; 3];
+                        p[axis] = side;
+                        p[u] = a + da;
+                        p[v] = b + db;
+                        p
+                    };
+                    let q = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)].map(|p| id(p, &mut points));
+                    // Alternate the diagonal so that the sphere has no preferred direction.
+                    let tris = if (a + b) % 2 == 0 {
+                        [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]
+                    } else {
+                        [[q[0], q[1], q[3]], [q[1], q[2], q[3]]]
+                    };
+                    for mut t in tris {
+                        let [p0, p1, p2] = t.map(|i| points[i as usize]);
+                        if (p1 - p0).cross(&(p2 - p0)).dot(&p0) < 0.0 {
+                            t.swap(1, 2);
+                        }
+                        triangles.push(t);
+                    }
+                }
+            }
+        }
+    }
+    (points, triangles)
+}
+
+/// Extrudes a closed triangulated surface into `layers` layers of prisms; `place(k, i)` gives
+/// node `i` of layer `k` (layer 0 is the inner wall).
+pub fn extrude(
+    surface_len: usize,
+    triangles: &[[u32; 3]],
+    layers: usize,
+    place: impl Fn(usize, usize) -> Vector3<f64>,
+) -> TetMesh {
+    let mut nodes = Vec::with_capacity(surface_len * (layers + 1));
+    for k in 0..=layers {
+        for i in 0..surface_len {
+            nodes.push(place(k, i));
+        }
+    }
+    let mut tets = Vec::with_capacity(3 * triangles.len() * layers);
+    let n = surface_len as u32;
+    for k in 0..layers as u32 {
+        for t in triangles {
+            let bottom = t.map(|i| i + k * n);
+            let top = t.map(|i| i + (k + 1) * n);
+            for mut tet in split_prism(bottom, top) {
+                if tet_volume(tet.map(|i| &nodes[i as usize])) < 0.0 {
+                    tet.swap(2, 3);
+                }
+                tets.push(tet);
+            }
+        }
+    }
+    TetMesh { nodes, tets }
+}
+
+/// Three tetrahedra of the prism `bottom`-`top` whose quad-face diagonals each pass through
+/// that face's smallest node index.
+fn split_prism(bottom: [u32; 3], top: [u32; 3]) -> [[u32; 4]; 3] {
+    // Ordering p = (p0, p1, p2) of the corners gives tets (p0 p1 p2 p0'), (p1 p2 p0' p1'),
+    // (p2 p0' p1' p2'), whose diagonal on quad (pi, pj), i before j, runs from pj to pi'.
+    let wants_before = |u: usize, v: usize| {
+        // true if corner u must come before corner v
+        let quad = [bottom[u], bottom[v], top[u], top[v]];
+        let m = *quad.iter().min().unwrap_or(&0);
+        // The diagonal bottom[v]-top[u] holds m when u comes first.
+        m == bottom[v] || m == top[u]
+    };
+    let orders = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+    let p = orders
+        .into_iter()
+        .find(|p| wants_before(p[0], p[1]) && wants_before(p[1], p[2]) && wants_before(p[0], p[2]))
+        .unwrap_or([0, 1, 2]);
+    let (b, t) = (p.map(|i| bottom[i]), p.map(|i| top[i]));
+    [[b[0], b[1], b[2], t[0]], [b[1], b[2], t[0], t[1]], [b[2], t[0], t[1], t[2]]]
+}
+
+/// A thick-walled sphere, inner radius `a`, outer `b`: `n x n` cells per cube face and
+/// `layers` radial layers, `(6 n^2 + 2)(layers + 1)` nodes.
+pub fn spherical_shell(a: f64, b: f64, n: usize, layers: usize) -> TetMesh {
+    let (dirs, triangles) = cube_sphere(n);
+    extrude(dirs.len(), &triangles, layers, |k, i| dirs[i] * (a + (b - a) * k as f64 / layers as f64))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn meshes_are_valid_and_fill_their_volume() {
+        let block = block([2.0, 3.0, 4.0], [3, 2, 5]);
+        block.validate().unwrap();
+        let v: f64 = block.reference().volume.iter().sum();
+        assert!((v - 24.0).abs() < 1e-12);
+        let shell = spherical_shell(10.0, 20.0, 8, 5);
+        shell.validate().unwrap();
+        assert_eq!(shell.nodes.len(), (6 * 64 + 2) * 6);
+        let v: f64 = shell.reference().volume.iter().sum();
+        let exact = 4.0 / 3.0 * std::f64::consts::PI * (20f64.powi(3) - 10f64.powi(3));
+        assert!((v / exact - 1.0).abs() < 0.02, "{v} vs {exact}");
+        let surfaces = shell.surfaces();
+        assert_eq!(surfaces.len(), 2);
+    }
+}

@@ -1,0 +1,210 @@
+//! The default solver: the end state by quasi-static equilibrium, under incremental loading.
+//!
+//! Loads and lumen volumes ramp over increments; an increment whose Newton solve fails is
+//! halved and retried from the last equilibrium. Each lumen volume is met by an augmented
+//! Lagrangian whose multiplier is the lumen pressure; a volume that stops responding to its
+//! pressure is infeasible (walls against an obstacle), reported with its shortfall.
+
+use crate::newton::{End, NewtonOptions, Stats, Workspace, minimize};
+use crate::scene::{Scene, SceneError};
+use crate::status::Status;
+use crate::system::{Load, System, VolumeLoad};
+use nalgebra::Vector3;
+use std::time::{Duration, Instant};
+
+type V = Vector3<f64>;
+
+#[derive(Clone, Copy, Debug)]
+pub struct StaticOptions {
+    /// Increments to start with; failures halve them down to `1 / 2^max_bisections` of the load.
+    pub increments: usize,
+    pub max_bisections: u32,
+    pub newton: NewtonOptions,
+    /// Lumen volume tolerance, relative to the target (absolute floor `volume_floor` mm^3).
+    pub volume_tolerance: f64,
+    pub volume_floor: f64,
+    pub max_volume_rounds: usize,
+    pub wall_clock: Duration,
+}
+
+impl Default for StaticOptions {
+    fn default() -> Self {
+        StaticOptions {
+            increments: 1,
+            max_bisections: 8,
+            newton: NewtonOptions::default(),
+            volume_tolerance: 1e-4,
+            volume_floor: 1e-3,
+            max_volume_rounds: 30,
+            wall_clock: Duration::from_secs(600),
+        }
+    }
+}
+
+/// The end of a simulation.
+#[derive(Clone, Debug)]
+pub struct Simulation {
+    pub status: Status,
+    /// Global node positions (bodies, then rigid vertices, then sphere centres).
+    pub positions: Vec<V>,
+    pub lumen_volumes: Vec<f64>,
+    /// Lumen pressures (N/mm^2), the volume constraints' multipliers.
+    pub lumen_pressures: Vec<f64>,
+    pub stats: Stats,
+    pub increments: usize,
+    pub seconds: f64,
+}
+
+pub fn solve(scene: &Scene, options: &StaticOptions) -> Result<Simulation, SceneError> {
+    let system = System::new(scene)?;
+    Ok(solve_system(&system, options))
+}
+
+pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
+    let started = Instant::now();
+    let deadline = started + options.wall_clock;
+    let mut ws = Workspace::default();
+    let mut x = system.start.clone();
+    let start_volumes: Vec<f64> = system.lumens.iter().map(|l| system.lumen_volume(l, &x)).collect();
+    let targets: Vec<f64> = system.lumens.iter().map(|l| l.target).collect();
+    let mut lambdas = vec![0.0; targets.len()];
+    let mut rhos = vec![0.0; targets.len()];
+    let newton = NewtonOptions { deadline: Some(deadline), ..options.newton };
+    let mut done = 0.0f64;
+    let mut step = 1.0 / options.increments.max(1) as f64;
+    let min_step = step / 2f64.powi(options.max_bisections as i32);
+    let mut increments = 0;
+    let mut last_residual = f64::INFINITY;
+    let finish = |status: Status, x: Vec<V>, lambdas: &[f64], ws: &Workspace, increments| {
+        let lumen_volumes = system.lumens.iter().map(|l| system.lumen_volume(l, &x)).collect();
+        Simulation {
+            status,
+            positions: x,
+            lumen_volumes,
+            lumen_pressures: lambdas.to_vec(),
+            stats: ws.stats,
+            increments,
+            seconds: started.elapsed().as_secs_f64(),
+        }
+    };
+    while done < 1.0 {
+        let s = (done + step).min(1.0);
+        let last = s >= 1.0;
+        let volumes: Vec<VolumeLoad> = (0..targets.len())
+            .map(|k| VolumeLoad {
+                target: start_volumes[k] + s * (targets[k] - start_volumes[k]),
+                lambda: lambdas[k],
+                rho: rhos[k],
+            })
+            .collect();
+        let mut load = Load { force_scale: s, volumes };
+        let mut trial = x.clone();
+        let outcome = increment(system, &mut trial, &mut load, options, &newton, &mut ws, last);
+        increments += 1;
+        match outcome {
+            Increment::Done(residual) => {
+                x = trial;
+                done = s;
+                last_residual = residual;
+                for k in 0..targets.len() {
+                    lambdas[k] = load.volumes[k].lambda;
+                    rhos[k] = load.volumes[k].rho;
+                }
+            }
+            Increment::Infeasible => {
+                for k in 0..targets.len() {
+                    lambdas[k] = load.volumes[k].lambda;
+                }
+                // Short of the final target, not of this increment's.
+                let shortfall = system.lumens.iter().map(|l| (l.target - system.lumen_volume(l, &trial)).abs()).sum();
+                return finish(Status::Infeasible { shortfall }, trial, &lambdas, &ws, increments);
+            }
+            Increment::Failed(end) => {
+                if let End::Deadline { residual } = end {
+                    let seconds = started.elapsed().as_secs_f64();
+                    return finish(Status::Timeout { residual, seconds }, x, &lambdas, &ws, increments);
+                }
+                if end == End::NonFinite {
+                    return finish(Status::Diverged { displacement: f64::INFINITY }, x, &lambdas, &ws, increments);
+                }
+                if step / 2.0 < min_step {
+                    return finish(Status::NotConverged { residual: end.residual() }, trial, &lambdas, &ws, increments);
+                }
+                step /= 2.0;
+            }
+        }
+    }
+    let displacement = x.iter().zip(&system.start).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    let status = if !(displacement.is_finite() && displacement < 100.0 * system.size) {
+        Status::Diverged { displacement }
+    } else {
+        classify(system, &x).unwrap_or(Status::Converged { residual: last_residual })
+    };
+    finish(status, x, &lambdas, &ws, increments)
+}
+
+/// Inversion and crossing checks of an end state.
+pub fn classify(system: &System, x: &[V]) -> Option<Status> {
+    let crossings = system.contact.intersections(x);
+    if crossings > 0 {
+        return Some(Status::Interpenetration { crossings });
+    }
+    let mut count = 0;
+    let mut min_j = f64::INFINITY;
+    for (b, e) in system.elastic.iter().enumerate() {
+        let r = e.evaluate(&x[system.body_nodes(b)], None, None);
+        count += r.inverted;
+        min_j = min_j.min(r.min_volume_ratio);
+    }
+    (count > 0).then_some(Status::InvertedElements { count, min_volume_ratio: min_j })
+}
+
+enum Increment {
+    Done(f64),
+    Failed(End),
+    Infeasible,
+}
+
+/// One load increment: Newton, then multiplier updates until every lumen volume is met
+/// (tightly at the last increment, to 1% before it).
+fn increment(
+    system: &System,
+    x: &mut Vec<V>,
+    load: &mut Load,
+    options: &StaticOptions,
+    newton: &NewtonOptions,
+    ws: &mut Workspace,
+    last: bool,
+) -> Increment {
+    let tolerance = if last { options.volume_tolerance } else { 1e-2 };
+    let mut previous_error: Vec<f64> = vec![f64::INFINITY; load.volumes.len()];
+    let mut stalls = 0;
+    for _round in 0..options.max_volume_rounds.max(1) {
+        let end = minimize(system, x, load, None, newton, ws);
+        let End::Converged { residual } = end else { return Increment::Failed(end) };
+        let mut all_met = true;
+        let mut stalled = false;
+        for (k, lumen) in system.lumens.iter().enumerate() {
+            let vl = &mut load.volumes[k];
+            let v = system.lumen_volume(lumen, x);
+            let error = v - vl.target;
+            let allowed = (tolerance * vl.target.abs()).max(options.volume_floor);
+            if error.abs() > allowed {
+                all_met = false;
+                if error.abs() > 0.5 * previous_error[k] {
+                    stalled = true;
+                }
+                vl.lambda -= vl.rho * error;
+            }
+            previous_error[k] = error.abs();
+        }
+        if all_met {
+            return Increment::Done(residual);
+        }
+        stalls = if stalled { stalls + 1 } else { 0 };
+        if stalls >= 3 {
+            return Increment::Infeasible;
+        }
+    }
+    Increment::Infeasible
+}

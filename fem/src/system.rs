@@ -1,0 +1,352 @@
+//! The scene as one energy over one vector of node positions, shared by every solver.
+//!
+//! Global nodes are the bodies' nodes, then the rigid surfaces' vertices, then the spheres'
+//! centres; only body nodes have free components. The energy is elastic + the work of the
+//! external loads + contact barrier + lumen-volume augmented Lagrangian (+ inertia, added by
+//! the dynamic solvers). The volume term's Hessian is a dense rank one per lumen; it is kept
+//! out of the sparse matrix and returned as a vector for a Woodbury update.
+
+use crate::contact::{Constraint, Contact, Surfaces};
+use crate::elastic::{Elastic, ElasticReport, HessianSink};
+use crate::isotropic::Matrix9;
+use crate::mesh::enclosed_volume;
+use crate::scene::{Scene, SceneError};
+use crate::sparse::Dofs;
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+
+type V = Vector3<f64>;
+
+/// A lumen whose enclosed volume is prescribed.
+pub struct Lumen {
+    pub body: usize,
+    /// Global node ids, oriented out of the solid (into the cavity).
+    pub triangles: Vec<[u32; 3]>,
+    pub target: f64,
+}
+
+/// The state of a lumen constraint during a solve: `-lambda (V - V*) + rho/2 (V - V*)^2`.
+/// `lambda` is the pressure (N/mm^2) that holds the volume.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct VolumeLoad {
+    pub target: f64,
+    pub lambda: f64,
+    pub rho: f64,
+}
+
+/// Loads of one increment: a fraction of the external forces and the volume targets.
+#[derive(Clone, Debug, Default)]
+pub struct Load {
+    pub force_scale: f64,
+    pub volumes: Vec<VolumeLoad>,
+}
+
+/// Inertia of an implicit step: `sum_a m_a / (2 h^2) |x_a - predicted_a|^2`.
+pub struct Inertia<'a> {
+    pub mass: &'a [f64],
+    pub predicted: &'a [V],
+    pub h: f64,
+}
+
+pub struct System {
+    pub node_count: usize,
+    pub body_offsets: Vec<usize>,
+    pub elastic: Vec<Elastic>,
+    pub dofs: Dofs,
+    pub start: Vec<V>,
+    /// External force per node at full load.
+    pub force: Vec<V>,
+    pub lumens: Vec<Lumen>,
+    pub contact: Contact,
+    base_pairs: Vec<(u32, u32)>,
+    /// Lumped mass per node (tonne).
+    pub mass: Vec<f64>,
+    /// Bounding-box diagonal of the start state (mm): the scale for divergence checks.
+    pub size: f64,
+}
+
+/// One evaluation at `x`.
+pub struct Evaluation {
+    pub energy: f64,
+    pub gradient: Vec<V>,
+    pub constraints: Vec<Constraint>,
+    pub elastic: Vec<ElasticReport>,
+    /// Current lumen volumes and their gradients (per node).
+    pub volumes: Vec<f64>,
+    pub volume_gradients: Vec<Vec<V>>,
+    /// Largest nodal force of the elastic and external terms: the scale of the residual.
+    pub force_scale: f64,
+}
+
+impl System {
+    pub fn new(scene: &Scene) -> Result<System, SceneError> {
+        scene.validate()?;
+        let mut start = Vec::new();
+        let mut fixed = Vec::new();
+        let mut force = Vec::new();
+        let mut mass = Vec::new();
+        let mut body_offsets = Vec::new();
+        let mut elastic = Vec::new();
+        let mut surfaces = Surfaces::default();
+        let mut lumens = Vec::new();
+        let mut base_pairs = Vec::new();
+        let mut stiffest: f64 = 0.0;
+        let mut area_sum = 0.0;
+        let mut area_count = 0usize;
+        for (b, body) in scene.bodies.iter().enumerate() {
+            let offset = start.len();
+            body_offsets.push(offset);
+            let e = Elastic::new(&body.mesh, body.material, body.formulation);
+            let total: f64 = e.reference.nodal_volume.iter().sum();
+            for (a, x) in body.start_positions().iter().enumerate() {
+                start.push(*x);
+                fixed.push(body.fixed[a] & 0b111);
+                let share = e.reference.nodal_volume[a] / total;
+                force.push(body.force * share);
+                mass.push(e.reference.nodal_volume[a] * body.material.density);
+            }
+            for (n, f) in &body.point_loads {
+                force[offset + *n as usize] += f;
+            }
+            let mut pairs = Vec::new();
+            e.coupled_pairs(&mut pairs);
+            base_pairs.extend(pairs.into_iter().map(|(i, j)| (i + offset as u32, j + offset as u32)));
+            let shift = |t: &[u32; 3]| t.map(|i| i + offset as u32);
+            let mut lumen_triangles = Vec::new();
+            for s in body.mesh.surfaces() {
+                let tris: Vec<[u32; 3]> = s.triangles.iter().map(shift).collect();
+                for t in &s.triangles {
+                    let [p, q, r] = t.map(|i| body.mesh.nodes[i as usize]);
+                    area_sum += (q - p).cross(&(r - p)).norm() / 2.0;
+                    area_count += 1;
+                }
+                if s.is_lumen() {
+                    lumen_triangles.extend_from_slice(&tris);
+                }
+                surfaces.add(&tris, Some(b));
+            }
+            if let Some(target) = body.lumen_volume {
+                lumens.push(Lumen { body: b, triangles: lumen_triangles, target });
+            }
+            stiffest = stiffest.max(body.material.youngs_modulus);
+            elastic.push(e);
+        }
+        let body_node_count = start.len();
+        for r in &scene.rigid {
+            let offset = start.len() as u32;
+            start.extend_from_slice(&r.vertices);
+            fixed.extend(std::iter::repeat_n(0b111, r.vertices.len()));
+            force.extend(std::iter::repeat_n(V::zeros(), r.vertices.len()));
+            mass.extend(std::iter::repeat_n(0.0, r.vertices.len()));
+            let tris: Vec<[u32; 3]> = r.triangles.iter().map(|t| t.map(|i| i + offset)).collect();
+            surfaces.add(&tris, None);
+        }
+        for s in &scene.spheres {
+            if s.radius > 0.0 {
+                surfaces.spheres.push((start.len() as u32, s.radius));
+                start.push(s.center);
+                fixed.push(0b111);
+                force.push(V::zeros());
+                mass.push(0.0);
+            }
+        }
+        for p in &scene.planes {
+            let n = p.normal.normalize();
+            surfaces.planes.push((n, n.dot(&p.point)));
+        }
+        let node_count = start.len();
+        let deformable: Vec<bool> = (0..node_count).map(|i| i < body_node_count).collect();
+        let dhat = scene.contact.distance;
+        let mean_area = if area_count > 0 { area_sum / area_count as f64 } else { 1.0 };
+        // CHOICE: at half the contact distance the barrier pushes a vertex with about its
+        // area times the stiffest modulus, so organs rest at a gap close to the contact distance.
+        let kappa = scene.contact.stiffness.unwrap_or(stiffest * mean_area / dhat);
+        let contact = Contact::new(surfaces, dhat, kappa, scene.contact.self_contact, deformable, start.clone());
+        base_pairs.sort_unstable();
+        base_pairs.dedup();
+        let (lo, hi) = start.iter().fold((start[0], start[0]), |(lo, hi), x| (lo.inf(x), hi.sup(x)));
+        Ok(System {
+            node_count,
+            body_offsets,
+            elastic,
+            dofs: Dofs::new(&fixed),
+            start,
+            force,
+            lumens,
+            contact,
+            base_pairs,
+            mass,
+            size: (hi - lo).norm().max(1e-9),
+        })
+    }
+
+    pub fn body_nodes(&self, b: usize) -> std::ops::Range<usize> {
+        self.body_offsets[b]..self.body_offsets[b] + self.elastic[b].node_count()
+    }
+
+    /// Node pairs of the sparse pattern for the given contact pairs, sorted and unique.
+    pub fn pattern_pairs(&self, constraints: &[Constraint]) -> Vec<(u32, u32)> {
+        if constraints.is_empty() {
+            return self.base_pairs.clone();
+        }
+        let mut pairs = self.base_pairs.clone();
+        Contact::node_pairs(constraints, &mut pairs);
+        pairs.sort_unstable();
+        pairs.dedup();
+        pairs
+    }
+
+    pub fn lumen_volume(&self, lumen: &Lumen, x: &[V]) -> f64 {
+        -enclosed_volume(x, &lumen.triangles)
+    }
+
+    /// The full load at the end of a solve.
+    pub fn final_load(&self) -> Load {
+        Load {
+            force_scale: 1.0,
+            volumes: self.lumens.iter().map(|l| VolumeLoad { target: l.target, lambda: 0.0, rho: 0.0 }).collect(),
+        }
+    }
+
+    /// Energy alone (for line searches); infinite where the barrier forbids `x`.
+    pub fn energy(&self, x: &[V], load: &Load, inertia: Option<&Inertia>) -> f64 {
+        let constraints = self.contact.constraints(x);
+        let mut e = self.contact.energy(&constraints, x);
+        if !e.is_finite() {
+            return e;
+        }
+        for (b, el) in self.elastic.iter().enumerate() {
+            e += el.evaluate(&x[self.body_nodes(b)], None, None).energy;
+        }
+        e += self.external_and_volume(x, load, inertia);
+        e
+    }
+
+    fn external_and_volume(&self, x: &[V], load: &Load, inertia: Option<&Inertia>) -> f64 {
+        let mut e = 0.0;
+        for (xa, fa) in x.iter().zip(&self.force) {
+            e -= load.force_scale * fa.dot(xa);
+        }
+        for (lumen, vl) in self.lumens.iter().zip(&load.volumes) {
+            let c = self.lumen_volume(lumen, x) - vl.target;
+            e += -vl.lambda * c + 0.5 * vl.rho * c * c;
+        }
+        if let Some(inertia) = inertia {
+            let s = 0.5 / (inertia.h * inertia.h);
+            for a in 0..self.node_count {
+                e += s * inertia.mass[a] * (x[a] - inertia.predicted[a]).norm_squared();
+            }
+        }
+        e
+    }
+
+    /// Energy, gradient and, given a sink, the PSD Hessian of the sparse part.
+    /// `constraints` are the contact pairs at `x` (from `contact.constraints`), found first
+    /// because the sparse pattern depends on them.
+    pub fn evaluate(
+        &self,
+        x: &[V],
+        constraints: Vec<Constraint>,
+        load: &Load,
+        inertia: Option<&Inertia>,
+        mut hessian: Option<&mut dyn HessianSink>,
+    ) -> Evaluation {
+        let mut energy = self.contact.energy(&constraints, x);
+        let mut gradient = vec![V::zeros(); self.node_count];
+        let mut reports = Vec::with_capacity(self.elastic.len());
+        for (b, el) in self.elastic.iter().enumerate() {
+            let range = self.body_nodes(b);
+            let offset = range.start;
+            let sink: Option<(&mut dyn HessianSink, usize)> = match hessian {
+                Some(ref mut h) => Some((&mut **h, offset)),
+                None => None,
+            };
+            let report = el.evaluate(&x[range.clone()], Some(&mut gradient[range]), sink);
+            energy += report.energy;
+            reports.push(report);
+        }
+        let force_scale = gradient
+            .iter()
+            .zip(&self.force)
+            .map(|(g, f)| g.amax().max(load.force_scale * f.amax()))
+            .fold(0.0, f64::max);
+        energy += self.external_and_volume(x, load, inertia);
+        for (g, f) in gradient.iter_mut().zip(&self.force) {
+            *g -= f * load.force_scale;
+        }
+        if energy.is_finite() {
+            self.contact.add_gradient(&constraints, x, &mut gradient);
+            if let Some(h) = hessian.as_deref_mut() {
+                self.contact.add_hessian(&constraints, x, h);
+            }
+        }
+        if let Some(inertia) = inertia {
+            let s = 1.0 / (inertia.h * inertia.h);
+            for a in 0..self.node_count {
+                let m = s * inertia.mass[a];
+                gradient[a] += (x[a] - inertia.predicted[a]) * m;
+                if let Some(h) = hessian.as_deref_mut() {
+                    if m > 0.0 {
+                        h.add(a, a, &Matrix3::from_diagonal_element(m));
+                    }
+                }
+            }
+        }
+        let mut volumes = Vec::new();
+        let mut volume_gradients = Vec::new();
+        for (lumen, vl) in self.lumens.iter().zip(&load.volumes) {
+            let v = self.lumen_volume(lumen, x);
+            let c = v - vl.target;
+            let mut gv = vec![V::zeros(); self.node_count];
+            for t in &lumen.triangles {
+                let [i, j, k] = t.map(|n| n as usize);
+                // d(-x_i . (x_j x x_k) / 6)
+                gv[i] -= x[j].cross(&x[k]) / 6.0;
+                gv[j] -= x[k].cross(&x[i]) / 6.0;
+                gv[k] -= x[i].cross(&x[j]) / 6.0;
+            }
+            let coefficient = vl.rho * c - vl.lambda;
+            for (g, d) in gradient.iter_mut().zip(&gv) {
+                *g += d * coefficient;
+            }
+            if let Some(h) = hessian.as_deref_mut() {
+                if coefficient != 0.0 {
+                    for t in &lumen.triangles {
+                        add_volume_curvature(h, t, x, coefficient);
+                    }
+                }
+            }
+            volumes.push(v);
+            volume_gradients.push(gv);
+        }
+        Evaluation { energy, gradient, constraints, elastic: reports, volumes, volume_gradients, force_scale }
+    }
+}
+
+/// The PSD part of `coefficient * d^2 V_t`, where `V_t = -x_i . (x_j x x_k) / 6` is a lumen
+/// triangle's share of the volume: the follower-pressure stiffness.
+fn add_volume_curvature(sink: &mut dyn HessianSink, t: &[u32; 3], x: &[V], coefficient: f64) {
+    let [i, j, k] = t.map(|n| n as usize);
+    // d^2 (x_i . x_j x x_k) / dx_i dx_j = -[x_k]x, and cyclically.
+    let mut h = Matrix9::zeros();
+    let blocks = [(0, 1, k), (1, 2, i), (2, 0, j)];
+    for (a, b, c) in blocks {
+        let m = -x[c].cross_matrix() * (-coefficient / 6.0);
+        h.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&m);
+        h.fixed_view_mut::<3, 3>(3 * b, 3 * a).copy_from(&m.transpose());
+    }
+    let eig = SymmetricEigen::new(h);
+    let mut p = Matrix9::zeros();
+    for (l, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
+        if *l > 0.0 {
+            p += v * v.transpose() * *l;
+        }
+    }
+    let nodes = [i, j, k];
+    for a in 0..3 {
+        for b in 0..3 {
+            if nodes[a] < nodes[b] || a == b {
+                sink.add(nodes[a], nodes[b], &p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+            }
+        }
+    }
+}
