@@ -94,9 +94,34 @@ pub struct Constraint {
     pub split: usize,
     pub offset: f64,
     pub normal: Option<V>,
+    /// For edge-edge pairs, the mollifier threshold `eps` on `|e0 x e1|^2` (Li et al. 2020):
+    /// the barrier fades out as the edges become parallel, where their closest points stop
+    /// being unique and the pair's gradient would jump. Point-triangle pairs carry the contact
+    /// there.
+    pub mollifier: Option<f64>,
+}
+
+/// The mollifier `m(c)` and `dm/dc` with `c = |e0 x e1|^2`.
+fn mollifier(c: f64, eps: f64) -> (f64, f64) {
+    if c >= eps { (1.0, 0.0) } else { (-c * c / (eps * eps) + 2.0 * c / eps, -2.0 * c / (eps * eps) + 2.0 / eps) }
 }
 
 impl Constraint {
+    /// The edge-edge mollifier and its gradient on the four nodes (1 and none otherwise).
+    fn mollify(&self, x: &[V]) -> (f64, Option<[V; 4]>) {
+        let Some(eps) = self.mollifier else { return (1.0, None) };
+        let [p0, p1, q0, q1] = self.nodes.map(|n| x[n as usize]);
+        let (a, b) = (p1 - p0, q1 - q0);
+        let axb = a.cross(&b);
+        let (m, dm) = mollifier(axb.norm_squared(), eps);
+        if dm == 0.0 {
+            return (m, None);
+        }
+        let ga = b.cross(&axb) * (2.0 * dm);
+        let gb = axb.cross(&a) * (2.0 * dm);
+        (m, Some([-ga, ga, -gb, gb]))
+    }
+
     pub fn distance(&self, x: &[V]) -> (f64, V) {
         self.distance_at(&At::rest(x))
     }
@@ -113,21 +138,6 @@ impl Constraint {
                 (d - self.offset, if d > 0.0 { r / d } else { V::zeros() })
             }
         }
-    }
-
-    /// Identity of the pair after degeneration (the nodes with non-zero weight), so that a
-    /// vertex near an edge shared by two triangles counts once.
-    fn key(&self) -> (usize, [u32; 4], u64) {
-        let mut nodes = [u32::MAX; 4];
-        let mut n = 0;
-        for k in 0..self.len {
-            if self.weights[k] != 0.0 {
-                nodes[n] = self.nodes[k];
-                n += 1;
-            }
-        }
-        nodes[..n].sort_unstable();
-        (n, nodes, self.offset.to_bits())
     }
 }
 
@@ -225,13 +235,15 @@ impl Contact {
             split: 1,
             offset,
             normal: None,
+            mollifier: None,
         }
     }
 
-    fn edge_edge_constraint(at: &At, e: [u32; 2], f: [u32; 2]) -> Constraint {
+    fn edge_edge_constraint(&self, at: &At, e: [u32; 2], f: [u32; 2]) -> Constraint {
         let [p0, p1] = e.map(|i| at.get(i));
         let [q0, q1] = f.map(|i| at.get(i));
         let (s, t) = segment_segment(&p0, &p1, &q0, &q1);
+        let rest = |n: [u32; 2]| (self.start[n[1] as usize] - self.start[n[0] as usize]).norm_squared();
         Constraint {
             nodes: [e[0], e[1], f[0], f[1]],
             weights: [1.0 - s, s, t - 1.0, -t],
@@ -239,6 +251,7 @@ impl Contact {
             split: 2,
             offset: 0.0,
             normal: None,
+            mollifier: Some(1e-3 * rest(e) * rest(f)),
         }
     }
 
@@ -287,7 +300,7 @@ impl Contact {
                     let (g, gg) = s.edges[j as usize];
                     // Each moving pair once: from its lower index, or from the moving edge.
                     if (j as usize > i || !self.moves(&g)) && self.may_touch(ge, gg, &e, &g) {
-                        f(&|at: &At| Self::edge_edge_constraint(at, e, g), ge, gg);
+                        f(&|at: &At| self.edge_edge_constraint(at, e, g), ge, gg);
                     }
                 }
             }
@@ -315,12 +328,14 @@ impl Contact {
                         split: 1,
                         offset: c,
                         normal: Some(n),
+                        mollifier: None,
                     });
                 }
             }
         }
-        out.sort_by(|a, b| a.key().cmp(&b.key()));
-        out.dedup_by(|a, b| a.key() == b.key());
+        // No merging of pairs that degenerate to the same feature (a vertex above an edge
+        // counts once per triangle): merging only some of them, as degeneracy comes and
+        // goes, makes the energy jump. Each primitive pair's distance is continuous.
         out
     }
 
@@ -332,7 +347,7 @@ impl Contact {
             if d <= 0.0 {
                 return f64::INFINITY;
             }
-            e += self.kappa * barrier(d, self.dhat).0;
+            e += self.kappa * barrier(d, self.dhat).0 * c.mollify(x).0;
         }
         e
     }
@@ -340,9 +355,15 @@ impl Contact {
     pub fn add_gradient(&self, constraints: &[Constraint], x: &[V], gradient: &mut [V]) {
         for c in constraints {
             let (d, u) = c.distance(x);
-            let db = self.kappa * barrier(d, self.dhat).1;
+            let (b, db, _) = barrier(d, self.dhat);
+            let (m, dm) = c.mollify(x);
             for k in 0..c.len {
-                gradient[c.nodes[k] as usize] += u * (db * c.weights[k]);
+                gradient[c.nodes[k] as usize] += u * (self.kappa * m * db * c.weights[k]);
+            }
+            if let Some(dm) = dm {
+                for k in 0..4 {
+                    gradient[c.nodes[k] as usize] += dm[k] * (self.kappa * b);
+                }
             }
         }
     }
@@ -353,7 +374,7 @@ impl Contact {
     pub fn add_hessian(&self, constraints: &[Constraint], x: &[V], sink: &mut dyn HessianSink) {
         for c in constraints {
             let (d, u) = c.distance(x);
-            let ddb = self.kappa * barrier(d, self.dhat).2;
+            let ddb = self.kappa * barrier(d, self.dhat).2 * c.mollify(x).0;
             let uu = u * u.transpose() * ddb;
             for k in 0..c.len {
                 for l in 0..c.len {

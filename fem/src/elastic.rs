@@ -7,7 +7,7 @@
 //! folded into each element's isotropic Hessian before projection; the rank-one nodal part
 //! `V_a U'' g_a g_a^T` is PSD already.
 
-use crate::isotropic::{SigmaDerivatives, Svd3, Vector9};
+use crate::isotropic::{SigmaDerivatives, Svd3, Vector9, cofactor};
 use crate::material::{Formulation, Material};
 use crate::mesh::{Reference, TetMesh};
 use nalgebra::{Matrix3, SMatrix, Vector3};
@@ -21,6 +21,8 @@ pub trait HessianSink {
 }
 
 pub struct Elastic {
+    /// Project each element's Hessian to PSD (always, except to test the exact Hessian).
+    pub project: bool,
     pub material: Material,
     pub formulation: Formulation,
     pub reference: Reference,
@@ -58,7 +60,15 @@ impl Elastic {
                 fill[n as usize] += 1;
             }
         }
-        Elastic { material, formulation, reference, tets: mesh.tets.clone(), node_tets_start: count, node_tets }
+        Elastic {
+            project: true,
+            material,
+            formulation,
+            reference,
+            tets: mesh.tets.clone(),
+            node_tets_start: count,
+            node_tets,
+        }
     }
 
     pub fn node_count(&self) -> usize {
@@ -127,15 +137,19 @@ impl Elastic {
         let r = &self.reference;
         let tet_count = self.tets.len();
         let mut svds = Vec::with_capacity(tet_count);
+        let mut fs = Vec::with_capacity(tet_count);
+        let mut js = Vec::with_capacity(tet_count);
         let mut report = ElasticReport { min_volume_ratio: f64::INFINITY, ..Default::default() };
         for t in 0..tet_count {
-            let svd = Svd3::new(&self.deformation_gradient(t, x));
-            let j = svd.sigma.product();
+            let f = self.deformation_gradient(t, x);
+            let j = f.determinant();
             if j <= 0.0 {
                 report.inverted += 1;
             }
             report.min_volume_ratio = report.min_volume_ratio.min(j);
-            svds.push(svd);
+            svds.push(Svd3::new(&f));
+            fs.push(f);
+            js.push(j);
         }
         // Per-element coefficient of `J_e` in the volumetric energy's first derivative, and
         // of the volumetric energy itself when it is element-wise.
@@ -144,7 +158,7 @@ impl Elastic {
         match self.formulation {
             Formulation::Standard => {
                 for t in 0..tet_count {
-                    let (u, du, _) = m.volumetric(svds[t].sigma.product());
+                    let (u, du, _) = m.volumetric(js[t]);
                     report.energy += r.volume[t] * u;
                     pressure[t] = du;
                 }
@@ -170,32 +184,32 @@ impl Elastic {
         }
         for t in 0..tet_count {
             let svd = &svds[t];
+            let (psi, p_dev) = m.deviatoric_stress(&fs[t], svd);
+            report.energy += r.volume[t] * psi;
+            let g = self.shape_gradients(t);
+            let nodes = self.tets[t];
+            if let Some(grad) = gradient.as_deref_mut() {
+                let p = (p_dev + cofactor(&fs[t]) * pressure[t]) * r.volume[t];
+                for k in 0..4 {
+                    grad[nodes[k] as usize] += p * g[k];
+                }
+            }
+            let Some((sink, offset)) = hessian.as_mut() else { continue };
             let volume = SigmaDerivatives::volume(&svd.sigma);
             let mut d = m.deviatoric(&svd.sigma);
-            report.energy += r.volume[t] * d.psi;
             d.add_scaled(pressure[t], &volume);
             if self.formulation == Formulation::Standard {
                 let (_, _, ddu) = m.volumetric(volume.psi);
                 d.hessian += ddu * volume.gradient * volume.gradient.transpose();
             }
-            let g = self.shape_gradients(t);
-            let nodes = self.tets[t];
-            if let Some(grad) = gradient.as_deref_mut() {
-                let p = svd.compose(&d.gradient) * r.volume[t];
-                for k in 0..4 {
-                    grad[nodes[k] as usize] += p * g[k];
-                }
-            }
-            if let Some((sink, offset)) = hessian.as_mut() {
-                let h = d.hessian_f(svd, true) * r.volume[t];
-                let k12 = expand(&h, &g);
-                for a in 0..4 {
-                    for b in 0..4 {
-                        let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
-                        if na <= nb {
-                            let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
-                            sink.add(na + *offset, nb + *offset, &block);
-                        }
+            let h = d.hessian_f(svd, self.project) * r.volume[t];
+            let k12 = expand(&h, &g);
+            for a in 0..4 {
+                for b in 0..4 {
+                    let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
+                    if na <= nb {
+                        let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
+                        sink.add(na + *offset, nb + *offset, &block);
                     }
                 }
             }
@@ -262,6 +276,52 @@ fn expand(h: &SMatrix<f64, 9, 9>, g: &[Vector3<f64>; 4]) -> Matrix12 {
 }
 
 #[cfg(test)]
+mod probe {
+    use super::*;
+    use crate::material::Model;
+    #[test]
+    #[ignore]
+    fn find_jump() {
+        let text = std::fs::read_to_string("/tmp/dump.txt").unwrap();
+        let rows: Vec<Vec<f64>> =
+            text.lines().map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect()).collect();
+        let x: Vec<Vector3<f64>> = rows.iter().map(|r| Vector3::new(r[0], r[1], r[2])).collect();
+        let d: Vec<Vector3<f64>> = rows.iter().map(|r| Vector3::new(r[3], r[4], r[5])).collect();
+        let mesh = crate::generate::spherical_shell(10.0, 20.0, 8, 5);
+        let e = Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
+        let stress = |t: usize, s: f64| {
+            let xs: Vec<Vector3<f64>> = x.iter().zip(&d).map(|(a, b)| a + b * s).collect();
+            let svd = Svd3::new(&e.deformation_gradient(t, &xs));
+            let mut dd = e.material.deviatoric(&svd.sigma);
+            let (_, du, _) = e.material.volumetric(svd.sigma.product());
+            dd.add_scaled(du, &SigmaDerivatives::volume(&svd.sigma));
+            (svd.compose(&dd.gradient), svd)
+        };
+        let mut worst = (0.0, 0);
+        for t in 0..mesh.tets.len() {
+            let (p0, _) = stress(t, 0.0);
+            let (pp, _) = stress(t, 1.0);
+            let (pm, _) = stress(t, -1.0);
+            let even = (pp + pm - 2.0 * p0).norm() / pp.norm().max(1e-300);
+            if even > worst.0 {
+                worst = (even, t);
+            }
+        }
+        let t = worst.1;
+        println!("worst element {t}: even/|P| {:e}", worst.0);
+        for s in [-1.0, 0.0, 1.0] {
+            let (p, svd) = stress(t, s);
+            println!(
+                "s {s}: sigma {:?} detU {} detV {}\nP {p}",
+                svd.sigma.as_slice(),
+                svd.u.determinant(),
+                svd.v.determinant()
+            );
+        }
+    }
+}
+
+#[cfg(test)]
 mod tests {
     use super::*;
     use crate::generate;
@@ -289,13 +349,13 @@ mod tests {
     }
 
     #[test]
-    fn gradient_and_hessian_match_finite_differences_near_rest() {
-        // Close to rest the projection changes nothing, so the Hessian must be exact.
+    fn gradient_and_hessian_match_finite_differences() {
         let mesh = generate::block([2.0, 1.5, 1.0], [2, 2, 1]);
         for formulation in [Formulation::Standard, Formulation::NodalPressure] {
             for model in [Model::Corotational, Model::NeoHookean] {
-                let e = Elastic::new(&mesh, Material::new(model, 10.0, 0.45), formulation);
-                let x = perturbed(&mesh, 1e-5);
+                let mut e = Elastic::new(&mesh, Material::new(model, 10.0, 0.45), formulation);
+                e.project = false;
+                let x = perturbed(&mesh, 0.02);
                 let mut grad = vec![Vector3::zeros(); x.len()];
                 let mut dense = Dense(BTreeMap::new());
                 e.evaluate(&x, Some(&mut grad), Some((&mut dense, 0)));

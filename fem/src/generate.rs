@@ -172,3 +172,36 @@ mod tests {
         assert_eq!(surfaces.len(), 2);
     }
 }
+#[cfg(test)]
+mod probe {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn quality() {
+        let m = spherical_shell(10.0, 20.0, 8, 5);
+        let r = m.reference();
+        let mean = r.volume.iter().sum::<f64>() / r.volume.len() as f64;
+        let min = r.volume.iter().cloned().fold(f64::INFINITY, f64::min);
+        let big = r.dm_inv.iter().map(|d| d.norm()).fold(0.0, f64::max);
+        println!("min vol {min:e} mean {mean:e} max |Dm^-1| {big:e}");
+        let (dirs, tris) = cube_sphere(8);
+        let mut fallback = 0;
+        for t in &tris {
+            let b = *t;
+            let top = t.map(|i| i + dirs.len() as u32);
+            let s = split_prism(b, top);
+            let _ = s;
+            let wants_before = |u: usize, v: usize| {
+                let quad = [b[u], b[v], top[u], top[v]];
+                let m = *quad.iter().min().unwrap();
+                m == b[v] || m == top[u]
+            };
+            let orders = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+            if !orders.iter().any(|p| wants_before(p[0], p[1]) && wants_before(p[1], p[2]) && wants_before(p[0], p[2]))
+            {
+                fallback += 1;
+            }
+        }
+        println!("fallbacks {fallback} of {}", tris.len());
+    }
+}

@@ -47,6 +47,33 @@ impl Svd3 {
     }
 }
 
+/// The rotation of the polar decomposition `F = R S` of a non-inverted `F` (scaled Newton
+/// iteration, Higham 1986). Unlike `U V^T` from an SVD it stays accurate to rounding when
+/// singular values nearly coincide, which is the normal case near rest.
+pub fn polar_rotation(f: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !(f.determinant() > 0.0) {
+        return None;
+    }
+    let mut r = *f;
+    for _ in 0..30 {
+        let inv_t = r.try_inverse()?.transpose();
+        let gamma = r.determinant().abs().powf(-1.0 / 3.0);
+        let next = (r * gamma + inv_t / gamma) * 0.5;
+        let change = (next - r).norm();
+        r = next;
+        if change <= 1e-15 {
+            break;
+        }
+    }
+    Some(r)
+}
+
+/// `d det(F) / dF`, the cofactor matrix, as a polynomial in `F`.
+pub fn cofactor(f: &Matrix3<f64>) -> Matrix3<f64> {
+    let (a, b, c) = (f.column(0).into_owned(), f.column(1).into_owned(), f.column(2).into_owned());
+    Matrix3::from_columns(&[b.cross(&c), c.cross(&a), a.cross(&b)])
+}
+
 /// An isotropic energy density and its derivatives in singular-value space.
 ///
 /// `flip[k]` and `twist[k]` belong to the pair of indices other than `k`; they are the

@@ -7,7 +7,7 @@
 //! - stable Neo-Hookean (Smith et al. 2018): `mu/2 (I_C - 3) - mu (J - 1) + mu/6 (J - 1)^2`,
 //!   which stays smooth and invertible at the large stretch of a filled bladder.
 
-use crate::isotropic::SigmaDerivatives;
+use crate::isotropic::{SigmaDerivatives, Svd3, cofactor, polar_rotation};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -124,6 +124,32 @@ impl Material {
         }
     }
 
+    /// The deviatoric energy density and its first Piola-Kirchhoff stress, from `F` itself.
+    ///
+    /// The stress must be exact to rounding, since the residual is made of it: through an
+    /// SVD, `U diag(dpsi/dsigma) V^T` loses digits when singular values nearly coincide (near
+    /// rest), which stalled Newton at a relative residual of 1e-3 on the thick sphere. The SVD
+    /// remains the way to the Hessian, where such errors only slow convergence.
+    pub fn deviatoric_stress(&self, f: &Matrix3<f64>, svd: &Svd3) -> (f64, Matrix3<f64>) {
+        let mu = self.mu();
+        match self.model {
+            Model::Corotational => {
+                // An inverted element has no polar rotation; the SVD's rotation-variant one
+                // (a reflected smallest singular value) continues the energy through inversion.
+                let r = polar_rotation(f).unwrap_or_else(|| svd.u * svd.v.transpose());
+                let t = (r.transpose() * f).trace() - 3.0;
+                let d = f - r;
+                (mu * d.norm_squared() - mu / 3.0 * t * t, 2.0 * mu * d - (2.0 * mu / 3.0 * t) * r)
+            }
+            Model::NeoHookean => {
+                let j = f.determinant();
+                let c = -mu + mu / 3.0 * (j - 1.0);
+                let psi = mu / 2.0 * (f.norm_squared() - 3.0) - mu * (j - 1.0) + mu / 6.0 * (j - 1.0).powi(2);
+                (psi, mu * f + c * cofactor(f))
+            }
+        }
+    }
+
     /// `U(J)`, `U'(J)` and `U''(J)` of the volumetric energy density.
     pub fn volumetric(&self, j: f64) -> (f64, f64, f64) {
         let kappa = self.kappa();
@@ -134,11 +160,12 @@ impl Material {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::isotropic::Svd3;
 
     fn energy(m: &Material, f: &Matrix3<f64>) -> f64 {
         let svd = Svd3::new(f);
-        m.deviatoric(&svd.sigma).psi + m.volumetric(f.determinant()).0
+        let direct = m.deviatoric_stress(f, &svd).0;
+        assert!((direct - m.deviatoric(&svd.sigma).psi).abs() < 1e-12 * (1.0 + direct.abs()));
+        direct + m.volumetric(f.determinant()).0
     }
 
     fn stress(m: &Material, f: &Matrix3<f64>) -> Matrix3<f64> {
@@ -146,7 +173,10 @@ mod tests {
         let (_, du, _) = m.volumetric(f.determinant());
         let mut d = m.deviatoric(&svd.sigma);
         d.add_scaled(du, &SigmaDerivatives::volume(&svd.sigma));
-        svd.compose(&d.gradient)
+        let through_sigma = svd.compose(&d.gradient);
+        let direct = m.deviatoric_stress(f, &svd).1 + du * cofactor(f);
+        assert!((through_sigma - direct).norm() < 1e-10 * (1.0 + direct.norm()));
+        direct
     }
 
     #[test]
@@ -209,5 +239,45 @@ mod tests {
         m.youngs_modulus = 1.0;
         m.poisson_ratio = 0.5;
         assert!(m.validate().unwrap_err().to_string().contains("Poisson"));
+    }
+}
+#[cfg(test)]
+mod probe {
+    use super::*;
+    use crate::isotropic::Svd3;
+    #[test]
+    #[ignore]
+    fn near_rest_hessian() {
+        let m = Material::new(Model::Corotational, 1.0, 0.45);
+        for eps in [1e-2, 1e-4, 1e-6] {
+            let f = Matrix3::identity() + Matrix3::new(1.0, 0.3, -0.2, 0.1, -0.5, 0.4, -0.2, 0.6, 0.7) * eps;
+            let stress = |f: &Matrix3<f64>| {
+                let s = Svd3::new(f);
+                let mut d = m.deviatoric(&s.sigma);
+                let (_, du, _) = m.volumetric(s.sigma.product());
+                d.add_scaled(du, &SigmaDerivatives::volume(&s.sigma));
+                s.compose(&d.gradient)
+            };
+            let s = Svd3::new(&f);
+            let mut d = m.deviatoric(&s.sigma);
+            let (_, du, ddu) = m.volumetric(s.sigma.product());
+            let vol = SigmaDerivatives::volume(&s.sigma);
+            d.add_scaled(du, &vol);
+            d.hessian += ddu * vol.gradient * vol.gradient.transpose();
+            let h = d.hessian_f(&s, false);
+            let hh = eps * 1e-3;
+            let mut worst = 0.0f64;
+            for k in 0..9 {
+                let mut fp = f;
+                fp.as_mut_slice()[k] += hh;
+                let mut fm = f;
+                fm.as_mut_slice()[k] -= hh;
+                let col = (stress(&fp) - stress(&fm)) / (2.0 * hh);
+                for r in 0..9 {
+                    worst = worst.max((col.as_slice()[r] - h[(r, k)]).abs());
+                }
+            }
+            println!("eps {eps:e}: worst {worst:e}");
+        }
     }
 }

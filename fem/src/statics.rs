@@ -75,13 +75,16 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
     let min_step = step / 2f64.powi(options.max_bisections as i32);
     let mut increments = 0;
     let mut last_residual = f64::INFINITY;
-    let finish = |status: Status, x: Vec<V>, lambdas: &[f64], ws: &Workspace, increments| {
-        let lumen_volumes = system.lumens.iter().map(|l| system.lumen_volume(l, &x)).collect();
+    let finish = |status: Status, x: Vec<V>, lambdas: &[f64], rhos: &[f64], ws: &Workspace, increments| {
+        let lumen_volumes: Vec<f64> = system.lumens.iter().map(|l| system.lumen_volume(l, &x)).collect();
+        // The multiplier estimate of the penalised problem: what the wall feels.
+        let lumen_pressures =
+            (0..lumen_volumes.len()).map(|k| lambdas[k] - rhos[k] * (lumen_volumes[k] - targets[k])).collect();
         Simulation {
             status,
             positions: x,
             lumen_volumes,
-            lumen_pressures: lambdas.to_vec(),
+            lumen_pressures,
             stats: ws.stats,
             increments,
             seconds: started.elapsed().as_secs_f64(),
@@ -114,21 +117,36 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
             Increment::Infeasible => {
                 for k in 0..targets.len() {
                     lambdas[k] = load.volumes[k].lambda;
+                    rhos[k] = load.volumes[k].rho;
                 }
                 // Short of the final target, not of this increment's.
                 let shortfall = system.lumens.iter().map(|l| (l.target - system.lumen_volume(l, &trial)).abs()).sum();
-                return finish(Status::Infeasible { shortfall }, trial, &lambdas, &ws, increments);
+                return finish(Status::Infeasible { shortfall }, trial, &lambdas, &rhos, &ws, increments);
             }
             Increment::Failed(end) => {
                 if let End::Deadline { residual } = end {
                     let seconds = started.elapsed().as_secs_f64();
-                    return finish(Status::Timeout { residual, seconds }, x, &lambdas, &ws, increments);
+                    return finish(Status::Timeout { residual, seconds }, x, &lambdas, &rhos, &ws, increments);
                 }
                 if end == End::NonFinite {
-                    return finish(Status::Diverged { displacement: f64::INFINITY }, x, &lambdas, &ws, increments);
+                    return finish(
+                        Status::Diverged { displacement: f64::INFINITY },
+                        x,
+                        &lambdas,
+                        &rhos,
+                        &ws,
+                        increments,
+                    );
                 }
                 if step / 2.0 < min_step {
-                    return finish(Status::NotConverged { residual: end.residual() }, trial, &lambdas, &ws, increments);
+                    return finish(
+                        Status::NotConverged { residual: end.residual() },
+                        trial,
+                        &lambdas,
+                        &rhos,
+                        &ws,
+                        increments,
+                    );
                 }
                 step /= 2.0;
             }
@@ -140,7 +158,7 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
     } else {
         classify(system, &x).unwrap_or(Status::Converged { residual: last_residual })
     };
-    finish(status, x, &lambdas, &ws, increments)
+    finish(status, x, &lambdas, &rhos, &ws, increments)
 }
 
 /// Inversion and crossing checks of an end state.

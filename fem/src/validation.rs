@@ -156,10 +156,17 @@ pub fn lame_displacement(p: f64, a: f64, b: f64, e: f64, nu: f64, r: f64) -> f64
 pub fn thick_sphere(cells: usize, layers: usize, nu: f64, formulation: Formulation) -> SphereRow {
     let (a, bo) = (10.0, 20.0);
     let mesh = generate::spherical_shell(a, bo, cells, layers);
-    let mut b = body(mesh.clone(), Model::Corotational, formulation, nu);
+    let model = if std::env::var_os("NH").is_some() { Model::NeoHookean } else { Model::Corotational };
+    let mut b = body(mesh.clone(), model, formulation, nu);
     let e = b.material.youngs_modulus;
-    let p = 1e-6 * e;
+    let p = std::env::var("PSCALE").ok().and_then(|s| s.parse().ok()).unwrap_or(1e-6) * e;
     b.fixed = mesh.nodes.iter().map(|x| (0..3).map(|c| if x[c].abs() < 1e-9 { 1u8 << c } else { 0 }).sum()).collect();
+    if std::env::var_os("MINBC").is_some() {
+        b.fixed = vec![0; mesh.nodes.len()];
+        b.fixed[0] = 0b111;
+        b.fixed[1] = 0b110;
+        b.fixed[2] = 0b100;
+    }
     let lumen = mesh.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| s.triangles).unwrap_or_default();
     let mut loads = vec![V::zeros(); mesh.nodes.len()];
     for t in &lumen {
@@ -234,8 +241,12 @@ pub fn cantilever(cells: [usize; 3], formulation: Formulation) -> CantileverRow 
 /// What a contact test found.
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct ContactResult {
-    /// `|contact force + load| / |load|`.
+    /// `|contact force + load| / |load|` along the load; the rest of the contact force is held
+    /// by the two nodes that keep the block from sliding.
     pub balance: f64,
+    /// The contact force across the load, over the load: zero for an ideal frictionless
+    /// contact, non-zero where the summed pair barriers of a triangulated surface push sideways.
+    pub lateral: f64,
     /// Vertices inside the obstacle or edges through a surface.
     pub crossings: usize,
     /// The smallest gap between the surfaces (mm).
@@ -276,15 +287,16 @@ pub fn pressed_block(obstacle: Obstacle) -> ContactResult {
     scene.contact.distance = 0.5;
     match obstacle {
         Obstacle::TrianglePlane => {
-            let (n, half) = (6, 6.0);
+            // Rotated and shifted against the block's grid: a vertex exactly above a plane
+            // vertex or edge sits on a ridge of the summed barrier (an IPC artefact), and a
+            // solver leaves such a balance point only slowly.
+            let (n, half) = (7, 7.0);
+            let turn = Rotation3::from_axis_angle(&V::z_axis(), 0.3);
             let mut vertices = Vec::new();
             for j in 0..=n {
                 for i in 0..=n {
-                    vertices.push(V::new(
-                        -half + 2.0 * half * i as f64 / n as f64,
-                        -half + 2.0 * half * j as f64 / n as f64,
-                        0.0,
-                    ));
+                    let (u, v) = (i as f64 / n as f64, j as f64 / n as f64);
+                    vertices.push(turn * V::new(-half + 2.0 * half * u + 0.37, -half + 2.0 * half * v + 0.61, 0.0));
                 }
             }
             let id = |i: usize, j: usize| (i + (n + 1) * j) as u32;
@@ -323,7 +335,15 @@ pub fn pressed_block(obstacle: Obstacle) -> ContactResult {
     if obstacle == Obstacle::TrianglePlane {
         crossings += x[upper].iter().filter(|p| p.z < 0.0).count();
     }
-    ContactResult { balance: (push + load).norm() / load.norm(), crossings, min_gap, iterations: sim.stats.iterations }
+    let along = load.normalize();
+    let lateral = (push - along * push.dot(&along)).norm() / load.norm();
+    ContactResult {
+        balance: (push + load).dot(&along).abs() / load.norm(),
+        lateral,
+        crossings,
+        min_gap,
+        iterations: sim.stats.iterations,
+    }
 }
 
 #[cfg(test)]
@@ -358,6 +378,241 @@ mod tests {
         for (m, f) in ALL {
             let e = bar(m, f);
             assert!(e < 1e-6, "{m:?} {f:?}: {e:e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod probe {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn print_tables() {
+        for nu in [0.45, 0.3] {
+            for f in [Formulation::Standard, Formulation::NodalPressure] {
+                for (c, l) in SPHERE_MESHES {
+                    println!("{:?}", thick_sphere(c, l, nu, f));
+                }
+            }
+        }
+        for f in [Formulation::Standard, Formulation::NodalPressure] {
+            for c in CANTILEVER_MESHES {
+                println!("{:?}", cantilever(c, f));
+            }
+        }
+        for o in [Obstacle::HalfSpace, Obstacle::TrianglePlane, Obstacle::Sphere, Obstacle::Block] {
+            println!("{o:?} {:?}", pressed_block(o));
+        }
+    }
+}
+#[cfg(test)]
+mod probe2 {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn small_sphere() {
+        println!("{:?}", thick_sphere(8, 5, 0.45, Formulation::Standard));
+    }
+}
+#[cfg(test)]
+mod probe3 {
+    use super::*;
+    use crate::elastic::HessianSink;
+    use std::collections::BTreeMap;
+    struct Dense(BTreeMap<(usize, usize), Matrix3<f64>>);
+    impl HessianSink for Dense {
+        fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
+            *self.0.entry((a, b)).or_insert_with(Matrix3::zeros) += m;
+        }
+    }
+    #[test]
+    #[ignore]
+    fn linearity() {
+        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
+        let mut el =
+            crate::elastic::Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
+        el.project = std::env::var_os("NOPROJ").is_none();
+        let x: Vec<V> = mesh
+            .nodes
+            .iter()
+            .map(|p| p * (1.0 + 1e-6) + V::new((p.y * 0.3).sin(), (p.z * 0.2).cos(), (p.x * 0.1).sin()) * 1e-7)
+            .collect();
+        let mut g0 = vec![V::zeros(); x.len()];
+        let mut h = Dense(BTreeMap::new());
+        el.evaluate(&x, Some(&mut g0), Some((&mut h, 0)));
+        let d: Vec<V> = (0..x.len())
+            .map(|i| V::new((i as f64).sin(), (i as f64 * 0.7).cos(), (i as f64 * 1.3).sin()) * 1e-9)
+            .collect();
+        let mut hd = vec![V::zeros(); x.len()];
+        for (&(a, b), m) in &h.0 {
+            hd[a] += m * d[b];
+            if a != b {
+                hd[b] += m.transpose() * d[a];
+            }
+        }
+        let xp: Vec<V> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
+        let mut g1 = vec![V::zeros(); x.len()];
+        el.evaluate(&xp, Some(&mut g1), None);
+        let mut worst = 0.0f64;
+        let mut scale = 0.0f64;
+        for i in 0..x.len() {
+            worst = worst.max((g1[i] - g0[i] - hd[i]).norm());
+            scale = scale.max(hd[i].norm());
+        }
+        println!("linearity error {worst:e} of {scale:e}");
+    }
+}
+#[cfg(test)]
+mod probe4 {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn sparse_vs_trace() {
+        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
+        let fixed: Vec<u8> =
+            mesh.nodes.iter().map(|x| (0..3).map(|c| if x[c].abs() < 1e-9 { 1u8 << c } else { 0 }).sum()).collect();
+        let el =
+            crate::elastic::Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
+        let dofs = crate::sparse::Dofs::new(&fixed);
+        let mut pairs = Vec::new();
+        el.coupled_pairs(&mut pairs);
+        pairs.sort_unstable();
+        pairs.dedup();
+        let pattern = crate::sparse::Pattern::new(&dofs, pairs);
+        let mut m = crate::sparse::Matrix::new(&dofs, &pattern);
+        let x: Vec<V> = mesh.nodes.iter().map(|p| p * (1.0 + 1e-6)).collect();
+        let mut g0 = vec![V::zeros(); x.len()];
+        el.evaluate(&x, Some(&mut g0), Some((&mut m, 0)));
+        println!("missed {}", m.missed);
+        let n = dofs.free();
+        let d: Vec<f64> = (0..n).map(|i| (i as f64).sin() * 1e-9).collect();
+        let mut hd = vec![0.0; n];
+        m.multiply(&d, &mut hd);
+        let mut dx = vec![V::zeros(); x.len()];
+        for a in 0..x.len() {
+            for c in 0..3 {
+                if let Some(i) = dofs.get(a, c) {
+                    dx[a][c] = d[i];
+                }
+            }
+        }
+        let xp: Vec<V> = x.iter().zip(&dx).map(|(a, b)| a + b).collect();
+        let mut g1 = vec![V::zeros(); x.len()];
+        el.evaluate(&xp, Some(&mut g1), None);
+        let mut worst = (0.0f64, 0);
+        let mut scale = 0.0f64;
+        for a in 0..x.len() {
+            for c in 0..3 {
+                if let Some(i) = dofs.get(a, c) {
+                    let e = (g1[a][c] - g0[a][c] - hd[i]).abs();
+                    if e > worst.0 {
+                        worst = (e, a);
+                    }
+                    scale = scale.max(hd[i].abs());
+                }
+            }
+        }
+        println!(
+            "sparse linearity {:e} of {scale:e} at node {} {:?} fixed {}",
+            worst.0,
+            worst.1,
+            x[worst.1].as_slice(),
+            fixed[worst.1]
+        );
+    }
+}
+#[cfg(test)]
+mod probe5 {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn gradient_noise() {
+        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
+        let el =
+            crate::elastic::Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
+        let x: Vec<V> = mesh.nodes.iter().map(|p| p * (1.0 + 1e-6)).collect();
+        let mut g0 = vec![V::zeros(); x.len()];
+        el.evaluate(&x, Some(&mut g0), None);
+        for k in 0..4 {
+            let xp: Vec<V> = x
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    p + V::new(((i + k) as f64).sin(), ((i * 3 + k) as f64).cos(), ((i * 7 + k) as f64).sin()) * 1e-12
+                })
+                .collect();
+            let mut g1 = vec![V::zeros(); x.len()];
+            el.evaluate(&xp, Some(&mut g1), None);
+            let (mut w, mut at) = (0.0f64, 0);
+            for i in 0..x.len() {
+                let e = (g1[i] - g0[i]).norm();
+                if e > w {
+                    w = e;
+                    at = i;
+                }
+            }
+            println!("perturb 1e-12: gradient change {w:e} at node {at} {:?}", x[at].as_slice());
+        }
+    }
+}
+#[cfg(test)]
+mod probe6 {
+    use super::*;
+    use crate::elastic::HessianSink;
+    use std::collections::BTreeMap;
+    struct Dense(BTreeMap<(usize, usize), Matrix3<f64>>);
+    impl HessianSink for Dense {
+        fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
+            *self.0.entry((a, b)).or_insert_with(Matrix3::zeros) += m;
+        }
+    }
+    #[test]
+    #[ignore]
+    fn kink() {
+        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
+        let el =
+            crate::elastic::Elastic::new(&mesh, Material::new(Model::NeoHookean, 1.0, 0.45), Formulation::Standard);
+        let x = mesh.nodes.clone();
+        let mut g0 = vec![V::zeros(); x.len()];
+        let mut h = Dense(BTreeMap::new());
+        el.evaluate(&x, Some(&mut g0), Some((&mut h, 0)));
+        for s in [1e-3, 1e-6, 1e-9] {
+            let d: Vec<V> =
+                x.iter().map(|p| V::new((p.y * 0.3).sin(), (p.z * 0.2).cos(), (p.x * 0.1).sin()) * s).collect();
+            let mut hd = vec![V::zeros(); x.len()];
+            for (&(a, b), m) in &h.0 {
+                hd[a] += m * d[b];
+                if a != b {
+                    hd[b] += m.transpose() * d[a];
+                }
+            }
+            let ev = |sign: f64| {
+                let xp: Vec<V> = x.iter().zip(&d).map(|(a, b)| a + b * sign).collect();
+                let mut g = vec![V::zeros(); x.len()];
+                el.evaluate(&xp, Some(&mut g), None);
+                g
+            };
+            let (gp, gm) = (ev(1.0), ev(-1.0));
+            let mut central = 0.0f64;
+            let mut even = 0.0f64;
+            let mut scale = 0.0f64;
+            for i in 0..x.len() {
+                central = central.max(((gp[i] - gm[i]) / 2.0 - hd[i]).norm());
+                even = even.max(((gp[i] + gm[i]) / 2.0 - g0[i]).norm());
+                scale = scale.max(hd[i].norm());
+            }
+            println!("s {s:e}: |Hd| {scale:e} odd error {central:e} even part {even:e}");
+        }
+    }
+}
+#[cfg(test)]
+mod probe7 {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn tri_plane() {
+        for o in [Obstacle::HalfSpace, Obstacle::TrianglePlane, Obstacle::Sphere, Obstacle::Block] {
+            println!("{o:?} {:?}", pressed_block(o));
         }
     }
 }
