@@ -201,6 +201,25 @@ enum Bench {
         #[arg(long)]
         threads: Option<usize>,
     },
+    /// The FEM engine's default solve on a procedural scene of the study's size (and
+    /// multiples), median wall time split by phase; ends with one JSON line.
+    Sim {
+        /// Multiples of the study's number of tetrahedra, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
+        scale: Vec<f64>,
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+        repeats: u64,
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        threads: u64,
+    },
+    /// Explicit and implicit integration over Young's modulus and time step on a hollow shell:
+    /// where each diverges, against the predicted critical step (CSV and SVG in DIR).
+    Stability {
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// The FEM validation problems (sphere, cantilever, contact) as tables.
+    Validate,
 }
 
 fn main() -> ExitCode {
@@ -226,6 +245,41 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Bench(Bench::Sim { scale, repeats, threads }) => {
+            if let Some(s) = scale.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+                anyhow::bail!("--scale: every multiple must be positive, got {s}");
+            }
+            let rows = bench::sim::run(&scale, repeats as usize, threads as usize)?;
+            print!("{}", bench::sim::table(&rows));
+            println!("{}", serde_json::json!({ "bench": "sim", "threads": threads, "rows": rows }));
+            Ok(())
+        }
+        Command::Bench(Bench::Stability { out }) => {
+            let (rows, predictions) = bench::stability::run(&bench::stability::Options::default(), &out)?;
+            println!("E (N/mm^2)  c_d (mm/s)  h_min (mm)  predicted h_crit (s)  k     first explicit failure (s)");
+            for p in &predictions {
+                println!(
+                    "{:<10}  {:<10.3e}  {:<10.3}  {:<20.3e}  {:<4.2}  {}",
+                    p.youngs_modulus,
+                    p.wave_speed,
+                    p.h_min,
+                    p.critical_step,
+                    p.k,
+                    p.first_failure.map_or("none".into(), |h| format!("{h:.1e}"))
+                );
+            }
+            let failed = |m: &str| rows.iter().filter(|r| r.method == m && r.status != "converged").count();
+            let total = |m: &str| rows.iter().filter(|r| r.method == m).count();
+            for m in ["quasi-static", "explicit-lumped", "explicit-consistent", "implicit-euler"] {
+                println!("{m}: {} of {} runs failed", failed(m), total(m));
+            }
+            println!("{}", serde_json::json!({ "bench": "stability", "predictions": predictions, "out": out }));
+            Ok(())
+        }
+        Command::Bench(Bench::Validate) => {
+            print!("{}", bench::validate::run());
+            Ok(())
+        }
         Command::Bench(Bench::Coordinator { workers, budget, problem, dir }) => {
             logging("warn");
             let spec = problem.spec()?;

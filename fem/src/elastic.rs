@@ -71,6 +71,10 @@ impl Elastic {
         }
     }
 
+    pub fn tets(&self) -> &[[u32; 4]] {
+        &self.tets
+    }
+
     pub fn node_count(&self) -> usize {
         self.reference.nodal_volume.len()
     }
@@ -273,52 +277,6 @@ fn expand(h: &SMatrix<f64, 9, 9>, g: &[Vector3<f64>; 4]) -> Matrix12 {
         }
     }
     k
-}
-
-#[cfg(test)]
-mod probe {
-    use super::*;
-    use crate::material::Model;
-    #[test]
-    #[ignore]
-    fn find_jump() {
-        let text = std::fs::read_to_string("/tmp/dump.txt").unwrap();
-        let rows: Vec<Vec<f64>> =
-            text.lines().map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect()).collect();
-        let x: Vec<Vector3<f64>> = rows.iter().map(|r| Vector3::new(r[0], r[1], r[2])).collect();
-        let d: Vec<Vector3<f64>> = rows.iter().map(|r| Vector3::new(r[3], r[4], r[5])).collect();
-        let mesh = crate::generate::spherical_shell(10.0, 20.0, 8, 5);
-        let e = Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
-        let stress = |t: usize, s: f64| {
-            let xs: Vec<Vector3<f64>> = x.iter().zip(&d).map(|(a, b)| a + b * s).collect();
-            let svd = Svd3::new(&e.deformation_gradient(t, &xs));
-            let mut dd = e.material.deviatoric(&svd.sigma);
-            let (_, du, _) = e.material.volumetric(svd.sigma.product());
-            dd.add_scaled(du, &SigmaDerivatives::volume(&svd.sigma));
-            (svd.compose(&dd.gradient), svd)
-        };
-        let mut worst = (0.0, 0);
-        for t in 0..mesh.tets.len() {
-            let (p0, _) = stress(t, 0.0);
-            let (pp, _) = stress(t, 1.0);
-            let (pm, _) = stress(t, -1.0);
-            let even = (pp + pm - 2.0 * p0).norm() / pp.norm().max(1e-300);
-            if even > worst.0 {
-                worst = (even, t);
-            }
-        }
-        let t = worst.1;
-        println!("worst element {t}: even/|P| {:e}", worst.0);
-        for s in [-1.0, 0.0, 1.0] {
-            let (p, svd) = stress(t, s);
-            println!(
-                "s {s}: sigma {:?} detU {} detV {}\nP {p}",
-                svd.sigma.as_slice(),
-                svd.u.determinant(),
-                svd.v.determinant()
-            );
-        }
-    }
 }
 
 #[cfg(test)]

@@ -172,36 +172,77 @@ mod tests {
         assert_eq!(surfaces.len(), 2);
     }
 }
-#[cfg(test)]
-mod probe {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn quality() {
-        let m = spherical_shell(10.0, 20.0, 8, 5);
-        let r = m.reference();
-        let mean = r.volume.iter().sum::<f64>() / r.volume.len() as f64;
-        let min = r.volume.iter().cloned().fold(f64::INFINITY, f64::min);
-        let big = r.dm_inv.iter().map(|d| d.norm()).fold(0.0, f64::max);
-        println!("min vol {min:e} mean {mean:e} max |Dm^-1| {big:e}");
-        let (dirs, tris) = cube_sphere(8);
-        let mut fallback = 0;
-        for t in &tris {
-            let b = *t;
-            let top = t.map(|i| i + dirs.len() as u32);
-            let s = split_prism(b, top);
-            let _ = s;
-            let wants_before = |u: usize, v: usize| {
-                let quad = [b[u], b[v], top[u], top[v]];
-                let m = *quad.iter().min().unwrap();
-                m == b[v] || m == top[u]
-            };
-            let orders = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
-            if !orders.iter().any(|p| wants_before(p[0], p[1]) && wants_before(p[1], p[2]) && wants_before(p[0], p[2]))
-            {
-                fallback += 1;
-            }
-        }
-        println!("fallbacks {fallback} of {}", tris.len());
+/// An ellipsoidal shell with semi-axes `axes` (outer wall) and wall thickness `wall`, centred
+/// at `centre`, one layer of prisms through the wall: the shape of a hollow organ.
+pub fn ellipsoidal_shell(centre: Vector3<f64>, axes: Vector3<f64>, wall: f64, n: usize) -> TetMesh {
+    let (dirs, triangles) = cube_sphere(n);
+    extrude(dirs.len(), &triangles, 1, |k, i| {
+        let outer = dirs[i].component_mul(&axes);
+        // Offset inward along the ellipsoid's normal, so the wall has the same thickness all round.
+        let normal = dirs[i].component_div(&axes).normalize();
+        centre + outer - normal * (wall * (1 - k) as f64)
+    })
+}
+
+/// A closed triangle surface of an ellipsoid (a rigid obstacle).
+pub fn ellipsoid_surface(centre: Vector3<f64>, axes: Vector3<f64>, n: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    let (dirs, triangles) = cube_sphere(n);
+    (dirs.iter().map(|d| centre + d.component_mul(&axes)).collect(), triangles)
+}
+
+/// A capsule-like rigid rod along `z` (a tandem applicator): a cylinder of `radius` from
+/// `z0` to `z1` with hemispherical ends, `rings x segments` quads.
+pub fn rod_surface(radius: f64, z0: f64, z1: f64, rings: usize, segments: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    let (dirs, triangles) = cube_sphere(segments / 4);
+    let _ = rings;
+    // Stretch a sphere into a capsule: the upper half moves up, the lower half down.
+    let vertices = dirs
+        .iter()
+        .map(|d| {
+            let p = d * radius;
+            let shift = if d.z >= 0.0 { z1 } else { z0 };
+            Vector3::new(p.x, p.y, p.z + shift)
+        })
+        .collect();
+    (vertices, triangles)
+}
+
+/// A scene the size of the study's (Table 3), procedurally: a hollow vagina-uterus (1 mm
+/// wall) pushed by an external force onto a rigid rod in its lumen, a hollow bladder (2 mm
+/// wall) filled 30% beyond its start volume against it, a rigid cavity around both, bases
+/// fixed in the superior-inferior direction. `scale` multiplies the number of tetrahedra.
+pub fn study_scene(scale: f64) -> crate::scene::Scene {
+    use crate::material::{Material, Model};
+    use crate::scene::{Body, RigidSurface, Scene};
+    let s = scale.max(0.05).sqrt();
+    let n_vu = (11.0 * s).round() as usize;
+    let n_bl = (7.0 * s).round() as usize;
+    let vu_axes = Vector3::new(14.0, 12.0, 40.0);
+    let vu = ellipsoidal_shell(Vector3::zeros(), vu_axes, 1.0, n_vu.max(2));
+    let bl_centre = Vector3::new(30.0, 0.0, 5.0);
+    let bl_axes = Vector3::new(14.0, 16.0, 14.0);
+    let bladder = ellipsoidal_shell(bl_centre, bl_axes, 2.0, n_bl.max(2));
+    let mut vu_body = Body::new("vagina-uterus", vu.clone(), Material::new(Model::Corotational, 0.5, 0.45));
+    vu_body.fixed = vu.nodes.iter().map(|x| if x.z < -vu_axes.z + 20.0 { 0b100 } else { 0 }).collect();
+    vu_body.force = Vector3::new(-40.0, 0.0, 20.0);
+    let mut bl_body = Body::new("bladder", bladder.clone(), Material::new(Model::NeoHookean, 0.3, 0.45));
+    bl_body.fixed =
+        bladder.nodes.iter().map(|x| if x.z < bl_centre.z - bl_axes.z + 10.0 { 0b100 } else { 0 }).collect();
+    let lumen = bladder.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| -s.signed_volume).unwrap_or(0.0);
+    bl_body.lumen_volume = Some(1.3 * lumen);
+    // The rod: ~2,500 triangles, radius 4 mm, inside the lumen (inner semi-axes 13 x 11).
+    let (rod_v, rod_t) = rod_surface(4.0, -25.0, 25.0, 0, 4 * 10);
+    let (cav_v, cav_t) = ellipsoid_surface(
+        Vector3::new(14.0, 0.0, 0.0),
+        Vector3::new(36.0, 22.0, 46.0),
+        (9.0 * s).round().max(3.0) as usize,
+    );
+    Scene {
+        bodies: vec![vu_body, bl_body],
+        rigid: vec![
+            RigidSurface { name: "applicator".into(), vertices: rod_v, triangles: rod_t },
+            RigidSurface { name: "cavity".into(), vertices: cav_v, triangles: cav_t },
+        ],
+        ..Default::default()
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod contact;
 pub mod distance;
+pub mod dynamics;
 pub mod elastic;
 pub mod generate;
 pub mod isotropic;
@@ -18,3 +19,9 @@ pub mod statics;
 pub mod status;
 pub mod system;
 pub mod validation;
+
+/// Threads for the sparse factorisation; 1 (the default) keeps results bit-identical across
+/// machines. faer's setting is process-wide, so every solver entry point calls this.
+pub fn set_threads(threads: usize) {
+    faer::set_global_parallelism(if threads <= 1 { faer::Par::Seq } else { faer::Par::rayon(threads) });
+}

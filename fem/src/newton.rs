@@ -17,14 +17,15 @@ type V = Vector3<f64>;
 #[derive(Clone, Copy, Debug)]
 pub struct NewtonOptions {
     pub max_iterations: usize,
-    /// Force residual relative to the largest nodal force.
+    /// Force residual relative to the largest nodal force. The default, 1e-6, moves the
+    /// organs' surfaces by far less than a voxel; validation problems ask for 1e-9.
     pub tolerance: f64,
     pub deadline: Option<Instant>,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        NewtonOptions { max_iterations: 200, tolerance: 1e-8, deadline: None }
+        NewtonOptions { max_iterations: 200, tolerance: 1e-6, deadline: None }
     }
 }
 
@@ -140,26 +141,15 @@ pub fn minimize(
             return End::NonFinite;
         }
         residual = relative_residual(system, &eval.gradient, eval.force_scale);
-        if std::env::var_os("BRACHYFIT_TRACE").is_some() {
-            eprintln!(
-                "newton: energy {:.17e} residual {residual:.3e} scale {:.3e} contacts {}",
-                eval.energy,
-                eval.force_scale,
-                eval.constraints.len()
-            );
-        }
         let volumes_need_penalty = load.volumes.iter().any(|v| v.rho == 0.0);
         if residual <= options.tolerance && !volumes_need_penalty {
             return End::Converged { residual };
         }
         let t2 = Instant::now();
-        let (factor, shift) = match ws.factorizer.factor(&pattern, &matrix.values) {
+        let (factor, _shift) = match ws.factorizer.factor(&pattern, &matrix.values) {
             Ok(f) => f,
             Err(_) => return End::Stalled { residual },
         };
-        if std::env::var_os("BRACHYFIT_TRACE").is_some() && shift > 0.0 {
-            eprintln!("newton: shift {shift:e}");
-        }
         ws.stats.factorizations += 1;
         ws.stats.symbolic_analyses = ws.factorizer.symbolic_analyses;
         let to_free = |v: &[V]| {
@@ -176,22 +166,6 @@ pub fn minimize(
         let g = to_free(&eval.gradient);
         let mut step: Vec<f64> = g.iter().map(|v| -v).collect();
         factor.solve_in_place(&mut step);
-        if std::env::var_os("BRACHYFIT_TRACE").is_some() {
-            let mut hd = vec![0.0; n];
-            matrix.multiply(&step, &mut hd);
-            let err = hd.iter().zip(&g).map(|(a, b)| (a + b).abs()).fold(0.0, f64::max);
-            let gmax = g.iter().map(|v| v.abs()).fold(0.0, f64::max);
-            let imax = g
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.abs().partial_cmp(&b.1.abs()).unwrap())
-                .map(|x| x.0)
-                .unwrap_or(0);
-            eprintln!(
-                "newton: solve residual {err:e} of {gmax:e} at free dof {imax}, step {:e}",
-                step.iter().map(|v| v.abs()).fold(0.0, f64::max)
-            );
-        }
         // Woodbury for the dense rank-one volume terms rho g_v g_v^T.
         let mut columns: Vec<Vec<f64>> = Vec::new();
         let mut us: Vec<Vec<f64>> = Vec::new();
@@ -274,63 +248,12 @@ pub fn minimize(
             alpha *= 0.5;
         }
         ws.stats.line_search += t4.elapsed();
-        if std::env::var_os("BRACHYFIT_TRACE").is_some() && !accepted {
-            eprintln!(
-                "newton: line search failed; ccd limit {:e}, slope {slope:e}, e0 {e0:e}, e(x) {:e}, e(1e-9) {:e}",
-                system.contact.max_step(x, &scaled),
-                system.energy(x, load, inertia),
-                system.energy(&x.iter().zip(&dx).map(|(a, b)| a + b * 1e-9).collect::<Vec<_>>(), load, inertia)
-            );
-        }
         if !accepted {
             return if residual <= 10.0 * options.tolerance {
                 End::Converged { residual }
             } else {
                 End::Stalled { residual }
             };
-        }
-        if std::env::var_os("BRACHYFIT_TRACE").is_some() {
-            let c = system.contact.constraints(&trial);
-            let e2 = system.evaluate(&trial, c, load, inertia, None);
-            let g2 = to_free(&e2.gradient);
-            let worst = g2
-                .iter()
-                .enumerate()
-                .max_by(|a, b| a.1.abs().partial_cmp(&b.1.abs()).unwrap())
-                .map(|x| x.0)
-                .unwrap_or(0);
-            let node =
-                (0..system.node_count).find(|&a| (0..3).any(|c| system.dofs.get(a, c) == Some(worst))).unwrap_or(0);
-            let mut hs = vec![0.0; n];
-            matrix.multiply(&step, &mut hs);
-            let back: Vec<V> = x.iter().zip(&dx).map(|(a, b)| a - b * alpha).collect();
-            let cb = system.contact.constraints(&back);
-            let e3 = system.evaluate(&back, cb, load, inertia, None);
-            let g3 = to_free(&e3.gradient);
-            if std::env::var_os("DUMP").is_some() {
-                let text: String = x
-                    .iter()
-                    .zip(&dx)
-                    .map(|(a, b)| {
-                        format!("{:e} {:e} {:e} {:e} {:e} {:e}\n", a.x, a.y, a.z, b.x * alpha, b.y * alpha, b.z * alpha)
-                    })
-                    .collect();
-                let _ = std::fs::write("/tmp/dump.txt", text);
-            }
-            eprintln!(
-                "newton: central {:e} even {:e}",
-                (g2[worst] - g3[worst]) / 2.0 - hs[worst],
-                (g2[worst] + g3[worst]) / 2.0 - g[worst]
-            );
-            eprintln!(
-                "newton: alpha {alpha:e}; after: worst free dof {worst} (node {node} at {:?}) gradient {:e}, was {:e}, predicted {:e}, contacts {}, step there {:e}",
-                trial[node].as_slice(),
-                g2[worst],
-                g[worst],
-                g[worst] + hs[worst],
-                e2.constraints.len(),
-                step[worst]
-            );
         }
         std::mem::swap(x, &mut trial);
     }

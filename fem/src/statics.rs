@@ -25,6 +25,8 @@ pub struct StaticOptions {
     pub volume_floor: f64,
     pub max_volume_rounds: usize,
     pub wall_clock: Duration,
+    /// Threads for the factorisation (1: single-threaded and bit-reproducible).
+    pub threads: usize,
 }
 
 impl Default for StaticOptions {
@@ -37,6 +39,7 @@ impl Default for StaticOptions {
             volume_floor: 1e-3,
             max_volume_rounds: 30,
             wall_clock: Duration::from_secs(600),
+            threads: 1,
         }
     }
 }
@@ -61,6 +64,7 @@ pub fn solve(scene: &Scene, options: &StaticOptions) -> Result<Simulation, Scene
 }
 
 pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
+    crate::set_threads(options.threads);
     let started = Instant::now();
     let deadline = started + options.wall_clock;
     let mut ws = Workspace::default();
@@ -139,14 +143,11 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
                     );
                 }
                 if step / 2.0 < min_step {
-                    return finish(
-                        Status::NotConverged { residual: end.residual() },
-                        trial,
-                        &lambdas,
-                        &rhos,
-                        &ws,
-                        increments,
-                    );
+                    let status = match blocked_shortfall(system, &trial) {
+                        Some(shortfall) => Status::Infeasible { shortfall },
+                        None => Status::NotConverged { residual: end.residual() },
+                    };
+                    return finish(status, trial, &lambdas, &rhos, &ws, increments);
                 }
                 step /= 2.0;
             }
@@ -159,6 +160,22 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
         classify(system, &x).unwrap_or(Status::Converged { residual: last_residual })
     };
     finish(status, x, &lambdas, &rhos, &ws, increments)
+}
+
+/// If a lumen is short of its final target by more than 1% while its body is in contact, the
+/// total shortfall (mm^3): the surroundings hold the wall, whatever the solver does.
+fn blocked_shortfall(system: &System, x: &[V]) -> Option<f64> {
+    let constraints = system.contact.constraints(x);
+    let mut total = 0.0;
+    for lumen in &system.lumens {
+        let short = (lumen.target - system.lumen_volume(lumen, x)).abs();
+        let nodes = system.body_nodes(lumen.body);
+        let held = constraints.iter().any(|c| c.nodes[..c.len].iter().any(|&n| nodes.contains(&(n as usize))));
+        if short > 0.01 * lumen.target.abs().max(1.0) && held {
+            total += short;
+        }
+    }
+    (total > 0.0).then_some(total)
 }
 
 /// Inversion and crossing checks of an end state.
@@ -197,9 +214,20 @@ fn increment(
     let tolerance = if last { options.volume_tolerance } else { 1e-2 };
     let mut previous_error: Vec<f64> = vec![f64::INFINITY; load.volumes.len()];
     let mut stalls = 0;
-    for _round in 0..options.max_volume_rounds.max(1) {
+    for round in 0..options.max_volume_rounds.max(1) {
         let end = minimize(system, x, load, None, newton, ws);
-        let End::Converged { residual } = end else { return Increment::Failed(end) };
+        let End::Converged { residual } = end else {
+            // Once the pressure has been raised, a solve that fails with the volume still short
+            // is the wall pressed against what surrounds it: smaller increments cannot help.
+            let short = system.lumens.iter().zip(&load.volumes).any(|(l, v)| {
+                let allowed = (tolerance * v.target.abs()).max(options.volume_floor);
+                (system.lumen_volume(l, x) - v.target).abs() > allowed
+            });
+            if last && round > 0 && short && !matches!(end, End::Deadline { .. } | End::NonFinite) {
+                return Increment::Infeasible;
+            }
+            return Increment::Failed(end);
+        };
         let mut all_met = true;
         let mut stalled = false;
         for (k, lumen) in system.lumens.iter().enumerate() {

@@ -264,7 +264,7 @@ impl System {
             energy += report.energy;
             reports.push(report);
         }
-        let force_scale = gradient
+        let mut force_scale = gradient
             .iter()
             .zip(&self.force)
             .map(|(g, f)| g.amax().max(load.force_scale * f.amax()))
@@ -283,7 +283,10 @@ impl System {
             let s = 1.0 / (inertia.h * inertia.h);
             for a in 0..self.node_count {
                 let m = s * inertia.mass[a];
-                gradient[a] += (x[a] - inertia.predicted[a]) * m;
+                let inertial = (x[a] - inertia.predicted[a]) * m;
+                // Inertia is a force like the others: it sets the residual's scale too.
+                force_scale = force_scale.max(inertial.amax());
+                gradient[a] += inertial;
                 if let Some(h) = hessian.as_deref_mut() {
                     if m > 0.0 {
                         h.add(a, a, &Matrix3::from_diagonal_element(m));

@@ -14,8 +14,10 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 type V = Vector3<f64>;
 
 fn run(scene: &Scene) -> Simulation {
+    let mut options = StaticOptions::default();
+    options.newton.tolerance = 1e-8;
     // The validation scenes are built here and are valid by construction.
-    match solve(scene, &StaticOptions::default()) {
+    match solve(scene, &options) {
         Ok(sim) => sim,
         Err(e) => panic!("validation scene rejected: {e}"),
     }
@@ -156,17 +158,10 @@ pub fn lame_displacement(p: f64, a: f64, b: f64, e: f64, nu: f64, r: f64) -> f64
 pub fn thick_sphere(cells: usize, layers: usize, nu: f64, formulation: Formulation) -> SphereRow {
     let (a, bo) = (10.0, 20.0);
     let mesh = generate::spherical_shell(a, bo, cells, layers);
-    let model = if std::env::var_os("NH").is_some() { Model::NeoHookean } else { Model::Corotational };
-    let mut b = body(mesh.clone(), model, formulation, nu);
+    let mut b = body(mesh.clone(), Model::Corotational, formulation, nu);
     let e = b.material.youngs_modulus;
-    let p = std::env::var("PSCALE").ok().and_then(|s| s.parse().ok()).unwrap_or(1e-6) * e;
+    let p = 1e-6 * e;
     b.fixed = mesh.nodes.iter().map(|x| (0..3).map(|c| if x[c].abs() < 1e-9 { 1u8 << c } else { 0 }).sum()).collect();
-    if std::env::var_os("MINBC").is_some() {
-        b.fixed = vec![0; mesh.nodes.len()];
-        b.fixed[0] = 0b111;
-        b.fixed[1] = 0b110;
-        b.fixed[2] = 0b100;
-    }
     let lumen = mesh.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| s.triangles).unwrap_or_default();
     let mut loads = vec![V::zeros(); mesh.nodes.len()];
     for t in &lumen {
@@ -380,239 +375,86 @@ mod tests {
             assert!(e < 1e-6, "{m:?} {f:?}: {e:e}");
         }
     }
-}
 
-#[cfg(test)]
-mod probe {
-    use super::*;
+    fn order(rows: &[SphereRow]) -> Vec<f64> {
+        rows.windows(2)
+            .map(|w| (w[0].error.abs() / w[1].error.abs()).ln() / ((w[1].nodes as f64 / w[0].nodes as f64).ln() / 3.0))
+            .collect()
+    }
+
     #[test]
-    #[ignore]
-    fn print_tables() {
-        for nu in [0.45, 0.3] {
-            for f in [Formulation::Standard, Formulation::NodalPressure] {
-                for (c, l) in SPHERE_MESHES {
-                    println!("{:?}", thick_sphere(c, l, nu, f));
-                }
-            }
+    fn thick_sphere_nodal_pressure_beats_plain_p1_and_converges() {
+        let meshes = [(4, 2), (6, 3), (8, 4)];
+        let plain: Vec<SphereRow> =
+            meshes.iter().map(|&(c, l)| thick_sphere(c, l, 0.45, Formulation::Standard)).collect();
+        let nodal: Vec<SphereRow> =
+            meshes.iter().map(|&(c, l)| thick_sphere(c, l, 0.45, Formulation::NodalPressure)).collect();
+        for (p, n) in plain.iter().zip(&nodal) {
+            assert!(n.error.abs() <= 0.5 * p.error.abs(), "{n:?} against {p:?}");
+            // The pressure that holds the prescribed volume is as accurate as the displacement.
+            assert!((n.pressure_error.abs() - n.error.abs()).abs() <= 0.5 * n.error.abs(), "{n:?}");
         }
-        for f in [Formulation::Standard, Formulation::NodalPressure] {
-            for c in CANTILEVER_MESHES {
-                println!("{:?}", cantilever(c, f));
-            }
-        }
-        for o in [Obstacle::HalfSpace, Obstacle::TrianglePlane, Obstacle::Sphere, Obstacle::Block] {
-            println!("{o:?} {:?}", pressed_block(o));
+        for o in order(&nodal) {
+            assert!(o >= 1.7, "order {o} in {nodal:?}");
         }
     }
-}
-#[cfg(test)]
-mod probe2 {
-    use super::*;
+
     #[test]
-    #[ignore]
-    fn small_sphere() {
-        println!("{:?}", thick_sphere(8, 5, 0.45, Formulation::Standard));
-    }
-}
-#[cfg(test)]
-mod probe3 {
-    use super::*;
-    use crate::elastic::HessianSink;
-    use std::collections::BTreeMap;
-    struct Dense(BTreeMap<(usize, usize), Matrix3<f64>>);
-    impl HessianSink for Dense {
-        fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
-            *self.0.entry((a, b)).or_insert_with(Matrix3::zeros) += m;
+    fn cantilever_converges_and_locks_less_with_nodal_pressure() {
+        let plain: Vec<f64> =
+            CANTILEVER_MESHES[..2].iter().map(|&c| cantilever(c, Formulation::Standard).ratio).collect();
+        let nodal: Vec<f64> =
+            CANTILEVER_MESHES[..2].iter().map(|&c| cantilever(c, Formulation::NodalPressure).ratio).collect();
+        for k in 0..2 {
+            assert!(nodal[k] > plain[k] && nodal[k] < 1.05, "{nodal:?} {plain:?}");
         }
+        assert!(nodal[1] > nodal[0] && plain[1] > plain[0]);
     }
+
     #[test]
-    #[ignore]
-    fn linearity() {
-        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
-        let mut el =
-            crate::elastic::Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
-        el.project = std::env::var_os("NOPROJ").is_none();
-        let x: Vec<V> = mesh
-            .nodes
-            .iter()
-            .map(|p| p * (1.0 + 1e-6) + V::new((p.y * 0.3).sin(), (p.z * 0.2).cos(), (p.x * 0.1).sin()) * 1e-7)
-            .collect();
-        let mut g0 = vec![V::zeros(); x.len()];
-        let mut h = Dense(BTreeMap::new());
-        el.evaluate(&x, Some(&mut g0), Some((&mut h, 0)));
-        let d: Vec<V> = (0..x.len())
-            .map(|i| V::new((i as f64).sin(), (i as f64 * 0.7).cos(), (i as f64 * 1.3).sin()) * 1e-9)
-            .collect();
-        let mut hd = vec![V::zeros(); x.len()];
-        for (&(a, b), m) in &h.0 {
-            hd[a] += m * d[b];
-            if a != b {
-                hd[b] += m.transpose() * d[a];
-            }
+    fn contact_forces_balance_the_load_without_crossings() {
+        for obstacle in [Obstacle::HalfSpace, Obstacle::TrianglePlane, Obstacle::Sphere, Obstacle::Block] {
+            let r = pressed_block(obstacle);
+            assert!(r.balance < 1e-6, "{obstacle:?}: {r:?}");
+            assert_eq!(r.crossings, 0, "{obstacle:?}: {r:?}");
+            assert!(r.min_gap > 0.0 && r.min_gap < 0.5, "{obstacle:?}: {r:?}");
         }
-        let xp: Vec<V> = x.iter().zip(&d).map(|(a, b)| a + b).collect();
-        let mut g1 = vec![V::zeros(); x.len()];
-        el.evaluate(&xp, Some(&mut g1), None);
-        let mut worst = 0.0f64;
-        let mut scale = 0.0f64;
-        for i in 0..x.len() {
-            worst = worst.max((g1[i] - g0[i] - hd[i]).norm());
-            scale = scale.max(hd[i].norm());
-        }
-        println!("linearity error {worst:e} of {scale:e}");
     }
-}
-#[cfg(test)]
-mod probe4 {
-    use super::*;
+
     #[test]
-    #[ignore]
-    fn sparse_vs_trace() {
-        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
-        let fixed: Vec<u8> =
-            mesh.nodes.iter().map(|x| (0..3).map(|c| if x[c].abs() < 1e-9 { 1u8 << c } else { 0 }).sum()).collect();
-        let el =
-            crate::elastic::Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
-        let dofs = crate::sparse::Dofs::new(&fixed);
-        let mut pairs = Vec::new();
-        el.coupled_pairs(&mut pairs);
-        pairs.sort_unstable();
-        pairs.dedup();
-        let pattern = crate::sparse::Pattern::new(&dofs, pairs);
-        let mut m = crate::sparse::Matrix::new(&dofs, &pattern);
-        let x: Vec<V> = mesh.nodes.iter().map(|p| p * (1.0 + 1e-6)).collect();
-        let mut g0 = vec![V::zeros(); x.len()];
-        el.evaluate(&x, Some(&mut g0), Some((&mut m, 0)));
-        println!("missed {}", m.missed);
-        let n = dofs.free();
-        let d: Vec<f64> = (0..n).map(|i| (i as f64).sin() * 1e-9).collect();
-        let mut hd = vec![0.0; n];
-        m.multiply(&d, &mut hd);
-        let mut dx = vec![V::zeros(); x.len()];
-        for a in 0..x.len() {
-            for c in 0..3 {
-                if let Some(i) = dofs.get(a, c) {
-                    dx[a][c] = d[i];
-                }
-            }
-        }
-        let xp: Vec<V> = x.iter().zip(&dx).map(|(a, b)| a + b).collect();
-        let mut g1 = vec![V::zeros(); x.len()];
-        el.evaluate(&xp, Some(&mut g1), None);
-        let mut worst = (0.0f64, 0);
-        let mut scale = 0.0f64;
-        for a in 0..x.len() {
-            for c in 0..3 {
-                if let Some(i) = dofs.get(a, c) {
-                    let e = (g1[a][c] - g0[a][c] - hd[i]).abs();
-                    if e > worst.0 {
-                        worst = (e, a);
-                    }
-                    scale = scale.max(hd[i].abs());
-                }
-            }
-        }
-        println!(
-            "sparse linearity {:e} of {scale:e} at node {} {:?} fixed {}",
-            worst.0,
-            worst.1,
-            x[worst.1].as_slice(),
-            fixed[worst.1]
-        );
+    fn a_lumen_that_hits_its_cavity_is_infeasible_with_its_shortfall() {
+        let mesh = generate::spherical_shell(5.0, 6.0, 4, 1);
+        let mut b = Body::new("bladder", mesh.clone(), Material::new(Model::NeoHookean, 0.5, 0.45));
+        let start = mesh.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| -s.signed_volume).unwrap_or(0.0);
+        b.lumen_volume = Some(3.0 * start);
+        b.fixed[0] = 0b111;
+        let (vertices, triangles) = generate::ellipsoid_surface(V::zeros(), V::repeat(7.0), 6);
+        let scene = Scene {
+            bodies: vec![b],
+            rigid: vec![RigidSurface { name: "cavity".into(), vertices, triangles }],
+            ..Default::default()
+        };
+        let mut options = StaticOptions::default();
+        options.newton.max_iterations = 40;
+        options.max_bisections = 2;
+        let sim = solve(&scene, &options).unwrap_or_else(|e| panic!("{e}"));
+        let crate::status::Status::Infeasible { shortfall } = sim.status else { panic!("{}", sim.status) };
+        // The cavity (r = 7) leaves at most about (7^3 - 6^3) / 5^3 + 1 = 2 times the volume.
+        assert!(shortfall > 0.5 * start && shortfall < 2.0 * start, "shortfall {shortfall} of {start}");
     }
-}
-#[cfg(test)]
-mod probe5 {
-    use super::*;
+
     #[test]
-    #[ignore]
-    fn gradient_noise() {
-        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
-        let el =
-            crate::elastic::Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
-        let x: Vec<V> = mesh.nodes.iter().map(|p| p * (1.0 + 1e-6)).collect();
-        let mut g0 = vec![V::zeros(); x.len()];
-        el.evaluate(&x, Some(&mut g0), None);
-        for k in 0..4 {
-            let xp: Vec<V> = x
-                .iter()
-                .enumerate()
-                .map(|(i, p)| {
-                    p + V::new(((i + k) as f64).sin(), ((i * 3 + k) as f64).cos(), ((i * 7 + k) as f64).sin()) * 1e-12
-                })
-                .collect();
-            let mut g1 = vec![V::zeros(); x.len()];
-            el.evaluate(&xp, Some(&mut g1), None);
-            let (mut w, mut at) = (0.0f64, 0);
-            for i in 0..x.len() {
-                let e = (g1[i] - g0[i]).norm();
-                if e > w {
-                    w = e;
-                    at = i;
-                }
-            }
-            println!("perturb 1e-12: gradient change {w:e} at node {at} {:?}", x[at].as_slice());
-        }
-    }
-}
-#[cfg(test)]
-mod probe6 {
-    use super::*;
-    use crate::elastic::HessianSink;
-    use std::collections::BTreeMap;
-    struct Dense(BTreeMap<(usize, usize), Matrix3<f64>>);
-    impl HessianSink for Dense {
-        fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
-            *self.0.entry((a, b)).or_insert_with(Matrix3::zeros) += m;
-        }
-    }
-    #[test]
-    #[ignore]
-    fn kink() {
-        let mesh = generate::spherical_shell(10.0, 20.0, 8, 5);
-        let el =
-            crate::elastic::Elastic::new(&mesh, Material::new(Model::NeoHookean, 1.0, 0.45), Formulation::Standard);
-        let x = mesh.nodes.clone();
-        let mut g0 = vec![V::zeros(); x.len()];
-        let mut h = Dense(BTreeMap::new());
-        el.evaluate(&x, Some(&mut g0), Some((&mut h, 0)));
-        for s in [1e-3, 1e-6, 1e-9] {
-            let d: Vec<V> =
-                x.iter().map(|p| V::new((p.y * 0.3).sin(), (p.z * 0.2).cos(), (p.x * 0.1).sin()) * s).collect();
-            let mut hd = vec![V::zeros(); x.len()];
-            for (&(a, b), m) in &h.0 {
-                hd[a] += m * d[b];
-                if a != b {
-                    hd[b] += m.transpose() * d[a];
-                }
-            }
-            let ev = |sign: f64| {
-                let xp: Vec<V> = x.iter().zip(&d).map(|(a, b)| a + b * sign).collect();
-                let mut g = vec![V::zeros(); x.len()];
-                el.evaluate(&xp, Some(&mut g), None);
-                g
-            };
-            let (gp, gm) = (ev(1.0), ev(-1.0));
-            let mut central = 0.0f64;
-            let mut even = 0.0f64;
-            let mut scale = 0.0f64;
-            for i in 0..x.len() {
-                central = central.max(((gp[i] - gm[i]) / 2.0 - hd[i]).norm());
-                even = even.max(((gp[i] + gm[i]) / 2.0 - g0[i]).norm());
-                scale = scale.max(hd[i].norm());
-            }
-            println!("s {s:e}: |Hd| {scale:e} odd error {central:e} even part {even:e}");
-        }
-    }
-}
-#[cfg(test)]
-mod probe7 {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn tri_plane() {
-        for o in [Obstacle::HalfSpace, Obstacle::TrianglePlane, Obstacle::Sphere, Obstacle::Block] {
-            println!("{o:?} {:?}", pressed_block(o));
-        }
+    fn bad_scenes_are_errors_not_panics() {
+        let mesh = generate::block([1.0, 1.0, 1.0], [1, 1, 1]);
+        let mut b = Body::new("organ", mesh, Material::new(Model::NeoHookean, 1.0, 0.45));
+        b.force = V::new(f64::NAN, 0.0, 0.0);
+        let err =
+            solve(&Scene { bodies: vec![b.clone()], ..Default::default() }, &StaticOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("organ") && err.to_string().contains("force"), "{err}");
+        b.force = V::zeros();
+        b.lumen_volume = Some(10.0);
+        let err = solve(&Scene { bodies: vec![b], ..Default::default() }, &StaticOptions::default()).unwrap_err();
+        assert!(err.to_string().contains("no lumen"), "{err}");
+        assert!(solve(&Scene::default(), &StaticOptions::default()).is_err());
     }
 }

@@ -2,3 +2,6 @@
 
 pub mod coordinator;
 pub mod optimizer;
+pub mod sim;
+pub mod stability;
+pub mod validate;

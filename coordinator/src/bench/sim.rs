@@ -1,0 +1,81 @@
+//! `brachyfit bench sim`: the default solve on a procedurally built scene of the study's
+//! size, and at multiples of it, with the time split by phase.
+
+use anyhow::Result;
+use brachyfit_fem::generate::study_scene;
+use brachyfit_fem::statics::{StaticOptions, solve_system};
+use brachyfit_fem::system::System;
+use serde::Serialize;
+
+#[derive(Debug, Serialize)]
+pub struct Row {
+    pub scale: f64,
+    pub nodes: usize,
+    pub tets: usize,
+    pub rigid_triangles: usize,
+    pub status: String,
+    pub iterations: usize,
+    pub contacts_at_end: usize,
+    /// Median wall time over the repeats (s) and its split in the median run (s).
+    pub median_seconds: f64,
+    pub assembly: f64,
+    pub factorization: f64,
+    pub contact: f64,
+    pub line_search: f64,
+    pub runs: Vec<f64>,
+}
+
+pub fn run(scales: &[f64], repeats: usize, threads: usize) -> Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    for &scale in scales {
+        let scene = study_scene(scale);
+        let system = System::new(&scene)?;
+        let mut runs = Vec::new();
+        for _ in 0..repeats.max(1) {
+            let sim = solve_system(&system, &StaticOptions { threads, ..StaticOptions::default() });
+            runs.push(sim);
+        }
+        let mut order: Vec<usize> = (0..runs.len()).collect();
+        order.sort_by(|&a, &b| runs[a].seconds.total_cmp(&runs[b].seconds));
+        let median = &runs[order[order.len() / 2]];
+        rows.push(Row {
+            scale,
+            nodes: scene.bodies.iter().map(|b| b.mesh.nodes.len()).sum(),
+            tets: scene.bodies.iter().map(|b| b.mesh.tets.len()).sum(),
+            rigid_triangles: scene.rigid.iter().map(|r| r.triangles.len()).sum(),
+            status: median.status.to_string(),
+            iterations: median.stats.iterations,
+            contacts_at_end: system.contact.constraints(&median.positions).len(),
+            median_seconds: median.seconds,
+            assembly: median.stats.assembly.as_secs_f64(),
+            factorization: median.stats.factorization.as_secs_f64(),
+            contact: median.stats.contact.as_secs_f64(),
+            line_search: median.stats.line_search.as_secs_f64(),
+            runs: runs.iter().map(|r| r.seconds).collect(),
+        });
+    }
+    Ok(rows)
+}
+
+pub fn table(rows: &[Row]) -> String {
+    let mut out = String::from(
+        "scale  nodes   tets  rigid-tris  iters  median s  assembly  factor  contact  line-search  status\n",
+    );
+    for r in rows {
+        out += &format!(
+            "{:>5}  {:>5}  {:>5}  {:>10}  {:>5}  {:>8.3}  {:>8.3}  {:>6.3}  {:>7.3}  {:>11.3}  {}\n",
+            r.scale,
+            r.nodes,
+            r.tets,
+            r.rigid_triangles,
+            r.iterations,
+            r.median_seconds,
+            r.assembly,
+            r.factorization,
+            r.contact,
+            r.line_search,
+            r.status
+        );
+    }
+    out
+}
