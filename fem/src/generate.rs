@@ -190,11 +190,10 @@ pub fn ellipsoid_surface(centre: Vector3<f64>, axes: Vector3<f64>, n: usize) -> 
     (dirs.iter().map(|d| centre + d.component_mul(&axes)).collect(), triangles)
 }
 
-/// A capsule-like rigid rod along `z` (a tandem applicator): a cylinder of `radius` from
-/// `z0` to `z1` with hemispherical ends, `rings x segments` quads.
-pub fn rod_surface(radius: f64, z0: f64, z1: f64, rings: usize, segments: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
-    let (dirs, triangles) = cube_sphere(segments / 4);
-    let _ = rings;
+/// A capsule-like rigid rod along `z` (a tandem applicator) of `radius` from `z0` to `z1`:
+/// a cube-sphere of `n x n` cells per face split at its equator and stretched.
+pub fn rod_surface(radius: f64, z0: f64, z1: f64, n: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    let (dirs, triangles) = cube_sphere(n);
     // Stretch a sphere into a capsule: the upper half moves up, the lower half down.
     let vertices = dirs
         .iter()
@@ -230,8 +229,8 @@ pub fn study_scene(scale: f64) -> crate::scene::Scene {
         bladder.nodes.iter().map(|x| if x.z < bl_centre.z - bl_axes.z + 10.0 { 0b100 } else { 0 }).collect();
     let lumen = bladder.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| -s.signed_volume).unwrap_or(0.0);
     bl_body.lumen_volume = Some(1.3 * lumen);
-    // The rod: ~2,500 triangles, radius 4 mm, inside the lumen (inner semi-axes 13 x 11).
-    let (rod_v, rod_t) = rod_surface(4.0, -25.0, 25.0, 0, 4 * 10);
+    // The rod: 1,200 triangles, radius 4 mm, inside the lumen (inner semi-axes 13 x 11).
+    let (rod_v, rod_t) = rod_surface(4.0, -25.0, 25.0, 10);
     let (cav_v, cav_t) = ellipsoid_surface(
         Vector3::new(14.0, 0.0, 0.0),
         Vector3::new(36.0, 22.0, 46.0),
