@@ -130,14 +130,6 @@ impl<'a> Matrix<'a> {
         Matrix { dofs, pattern, values: vec![0.0; pattern.nonzeros()], missed: 0 }
     }
 
-    pub fn diagonal(&self, dof: usize) -> f64 {
-        self.values[self.pattern.diagonal[dof]]
-    }
-
-    pub fn add_diagonal(&mut self, dof: usize, value: f64) {
-        self.values[self.pattern.diagonal[dof]] += value;
-    }
-
     /// `y = A x` over the free components.
     pub fn multiply(&self, x: &[f64], y: &mut [f64]) {
         y.iter_mut().for_each(|v| *v = 0.0);
