@@ -246,6 +246,7 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Bench(Bench::Sim { scale, repeats, threads }) => {
+            logging("warn");
             if let Some(s) = scale.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
                 anyhow::bail!("--scale: every multiple must be positive, got {s}");
             }

@@ -9,12 +9,15 @@
 //! a deformable vertex and a plane. A body's outer wall never contacts its own lumen (solid
 //! lies between), and pairs of one surface closer than `1.5 d^` at the start are left out.
 
-use crate::distance::{point_triangle, segment_crosses_triangle, segment_segment};
-use crate::elastic::HessianSink;
+use crate::distance::{
+    Matrix12, distance_hessian, point_triangle, point_triangle_free, segment_crosses_triangle, segment_segment,
+    segment_segment_free,
+};
+use crate::elastic::{Curvature, HessianSink};
 use nalgebra::Vector3;
 use parry3d_f64::bounding_volume::Aabb;
 use parry3d_f64::math::Vector as PVector;
-use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy};
+use parry3d_f64::partitioning::{Bvh, BvhBuildStrategy, BvhWorkspace};
 
 type V = Vector3<f64>;
 
@@ -122,6 +125,54 @@ impl Constraint {
         (m, Some([-ga, ga, -gb, gb]))
     }
 
+    /// The free directions of the closest points' weights (see `distance_hessian`).
+    fn free_directions(&self) -> Vec<[f64; 4]> {
+        match (self.normal, self.split) {
+            (Some(_), _) => Vec::new(),
+            (None, 1) => point_triangle_free(&[-self.weights[1], -self.weights[2], -self.weights[3]]),
+            (None, _) => segment_segment_free(self.weights[1], -self.weights[3]),
+        }
+    }
+
+    /// The edge-edge mollifier's gradient and Hessian over the four nodes, with `m` itself;
+    /// `None` where it is constant (1).
+    fn mollifier_derivatives(&self, x: &[V]) -> Option<(f64, nalgebra::SVector<f64, 12>, Matrix12)> {
+        let eps = self.mollifier?;
+        let [p0, p1, q0, q1] = self.nodes.map(|n| x[n as usize]);
+        let (a, b) = (p1 - p0, q1 - q0);
+        let c = a.cross(&b).norm_squared();
+        if c >= eps {
+            return None;
+        }
+        let (m, dm) = mollifier(c, eps);
+        let ddm = -2.0 / (eps * eps);
+        let ab = a.dot(&b);
+        let grads = [(a * b.norm_squared() - b * ab) * 2.0, (b * a.norm_squared() - a * ab) * 2.0];
+        let identity = nalgebra::Matrix3::<f64>::identity();
+        let caa = (identity * b.norm_squared() - b * b.transpose()) * 2.0;
+        let cbb = (identity * a.norm_squared() - a * a.transpose()) * 2.0;
+        let cab = a * b.transpose() * 4.0 - b * a.transpose() * 2.0 - identity * (2.0 * ab);
+        let side = |k: usize| (if k % 2 == 0 { -1.0 } else { 1.0 }, k / 2);
+        let mut g = nalgebra::SVector::<f64, 12>::zeros();
+        let mut h = Matrix12::zeros();
+        for k in 0..4 {
+            let (sk, ek) = side(k);
+            g.fixed_rows_mut::<3>(3 * k).copy_from(&(grads[ek] * sk));
+            for l in 0..4 {
+                let (sl, el) = side(l);
+                let block = match (ek, el) {
+                    (0, 0) => caa,
+                    (1, 1) => cbb,
+                    (0, _) => cab,
+                    _ => cab.transpose(),
+                };
+                h.fixed_view_mut::<3, 3>(3 * k, 3 * l).copy_from(&(block * (sk * sl)));
+            }
+        }
+        // m(c(x)): grad m = m' grad c, hess m = m'' grad c grad c^T + m' hess c.
+        Some((m, g * dm, g * g.transpose() * ddm + h * dm))
+    }
+
     pub fn distance(&self, x: &[V]) -> (f64, V) {
         self.distance_at(&At::rest(x))
     }
@@ -150,6 +201,36 @@ pub fn barrier(d: f64, dhat: f64) -> (f64, f64, f64) {
     (-e * e * l, -2.0 * e * l - e * e / d, -2.0 * l - 4.0 * e / d + e * e / (d * d))
 }
 
+/// Two surface primitives that may touch.
+#[derive(Clone, Copy, Debug)]
+enum Pair {
+    /// A vertex, or a sphere's centre (`offset` its radius), and a triangle.
+    PointTriangle {
+        p: u32,
+        t: [u32; 3],
+        offset: f64,
+    },
+    EdgeEdge {
+        e: [u32; 2],
+        f: [u32; 2],
+    },
+}
+
+/// The broad phase's result for one state or one straight path between two states.
+pub struct Candidates {
+    pairs: Vec<Pair>,
+}
+
+impl Candidates {
+    pub fn len(&self) -> usize {
+        self.pairs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.pairs.is_empty()
+    }
+}
+
 pub struct Contact {
     pub surfaces: Surfaces,
     pub dhat: f64,
@@ -159,6 +240,17 @@ pub struct Contact {
     deformable: Vec<bool>,
     /// Start positions, for leaving out pairs that are already close at the start.
     start: Vec<V>,
+    /// Indices of the triangles, edges and vertices with a deformable node, and of the
+    /// others, with the others' trees (their boxes grown by the margin).
+    moving_triangles: Vec<u32>,
+    rigid_triangles: Vec<u32>,
+    moving_edges: Vec<u32>,
+    rigid_edges: Vec<u32>,
+    moving_vertices: Vec<u32>,
+    rigid_vertices: Vec<u32>,
+    rigid_triangle_tree: Option<Bvh>,
+    rigid_edge_tree: Option<Bvh>,
+    rigid_vertex_tree: Option<Bvh>,
 }
 
 fn aabb(points: &[&V], margin: f64) -> Aabb {
@@ -206,7 +298,45 @@ impl Contact {
         deformable: Vec<bool>,
         start: Vec<V>,
     ) -> Contact {
-        Contact { surfaces, dhat, kappa, self_contact, deformable, start }
+        let moves = |nodes: &[u32]| nodes.iter().any(|&n| deformable[n as usize]);
+        let split = |moving: Vec<bool>| -> (Vec<u32>, Vec<u32>) {
+            let (a, b): (Vec<u32>, Vec<u32>) = (0..moving.len() as u32).partition(|&i| moving[i as usize]);
+            (a, b)
+        };
+        let (moving_triangles, rigid_triangles) = split(surfaces.triangles.iter().map(|(t, _)| moves(t)).collect());
+        let (moving_edges, rigid_edges) = split(surfaces.edges.iter().map(|(e, _)| moves(e)).collect());
+        let (moving_vertices, rigid_vertices) = split(surfaces.vertices.iter().map(|(v, _)| moves(&[*v])).collect());
+        let boxes = Boxes { x: &start, end: None, margin: Self::margin(dhat) };
+        let tree = |ids: &[u32], of: &dyn Fn(u32) -> Aabb| {
+            let leaves: Vec<Aabb> = ids.iter().map(|&i| of(i)).collect();
+            (!leaves.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves))
+        };
+        let rigid_triangle_tree = tree(&rigid_triangles, &|i| boxes.of(&surfaces.triangles[i as usize].0));
+        let rigid_edge_tree = tree(&rigid_edges, &|i| boxes.of(&surfaces.edges[i as usize].0));
+        let rigid_vertex_tree = tree(&rigid_vertices, &|i| boxes.of(&[surfaces.vertices[i as usize].0]));
+        Contact {
+            surfaces,
+            dhat,
+            kappa,
+            self_contact,
+            deformable,
+            start,
+            moving_triangles,
+            rigid_triangles,
+            moving_edges,
+            rigid_edges,
+            moving_vertices,
+            rigid_vertices,
+            rigid_triangle_tree,
+            rigid_edge_tree,
+            rigid_vertex_tree,
+        }
+    }
+
+    /// Two boxes each grown by half the contact distance overlap whenever their primitives
+    /// come closer than it.
+    fn margin(dhat: f64) -> f64 {
+        0.5 * dhat * (1.0 + 1e-9)
     }
 
     fn moves(&self, nodes: &[u32]) -> bool {
@@ -257,67 +387,103 @@ impl Contact {
 
     /// Same-group pairs closer than 1.5 contact distances at the start are neighbours on the
     /// surface, not contacts: a margin, so that a small strain does not make them touch.
-    fn close_at_start(&self, ga: u32, gb: u32, c: &dyn Fn(&At) -> Constraint) -> bool {
+    fn close_at_start(&self, ga: u32, gb: u32, pair: &Pair) -> bool {
         let start = At::rest(&self.start);
-        ga == gb && c(&start).distance_at(&start).0 < 1.5 * self.dhat
+        ga == gb && self.build(pair, &start).distance_at(&start).0 < 1.5 * self.dhat
     }
 
-    /// Visits every pair of primitives whose boxes overlap; `f` gets a constraint builder.
-    fn for_each_pair(&self, boxes: &Boxes, mut f: impl FnMut(&dyn Fn(&At) -> Constraint, u32, u32)) {
+    fn build(&self, pair: &Pair, at: &At) -> Constraint {
+        match *pair {
+            Pair::PointTriangle { p, t, offset } => Self::point_triangle_constraint(at, p, t, offset),
+            Pair::EdgeEdge { e, f } => self.edge_edge_constraint(at, e, f),
+        }
+    }
+
+    /// The primitive pairs whose boxes overlap, less those contact leaves out: trees of
+    /// vertices, triangles and edges traversed against each other. Rigid primitives never
+    /// move: their trees are built once, and rigid-rigid pairs are never looked at.
+    fn pairs(&self, boxes: &Boxes) -> Vec<Pair> {
         let s = &self.surfaces;
-        let tri_boxes: Vec<Aabb> = s.triangles.iter().map(|(t, _)| boxes.of(t)).collect();
-        if !tri_boxes.is_empty() {
-            let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &tri_boxes);
-            for &(p, gp) in &s.vertices {
-                let query = boxes.of(&[p]);
-                for ti in bvh.intersect_aabb(&query) {
-                    let (t, gt) = s.triangles[ti as usize];
-                    if self.may_touch(gp, gt, &[p], &t) {
-                        f(&|at: &At| Self::point_triangle_constraint(at, p, t, 0.0), gp, gt);
-                    }
+        let mut out = Vec::new();
+        let mut keep = |pair: Pair, ga: u32, gb: u32| {
+            if !self.close_at_start(ga, gb, &pair) {
+                out.push(pair);
+            }
+        };
+        let tree = |ids: &[u32], of: &dyn Fn(u32) -> Aabb| {
+            let leaves: Vec<Aabb> = ids.iter().map(|&i| of(i)).collect();
+            (!leaves.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves))
+        };
+        let overlap = |a: &parry3d_f64::partitioning::BvhNode, b: &parry3d_f64::partitioning::BvhNode| a.intersects(b);
+        let vertex_tree = tree(&self.moving_vertices, &|i| boxes.of(&[s.vertices[i as usize].0]));
+        let triangle_tree = tree(&self.moving_triangles, &|i| boxes.of(&s.triangles[i as usize].0));
+        let edge_tree = tree(&self.moving_edges, &|i| boxes.of(&s.edges[i as usize].0));
+        let mut point_triangle = |vertices: (&Option<Bvh>, &[u32]), triangles: (&Option<Bvh>, &[u32])| {
+            let (Some(vt), Some(tt)) = (vertices.0, triangles.0) else { return };
+            for (i, j) in vt.leaf_pairs(tt, overlap) {
+                let (p, gp) = s.vertices[vertices.1[i as usize] as usize];
+                let (t, gt) = s.triangles[triangles.1[j as usize] as usize];
+                if self.may_touch(gp, gt, &[p], &t) {
+                    keep(Pair::PointTriangle { p, t, offset: 0.0 }, gp, gt);
                 }
             }
+        };
+        let moving_vertices = (&vertex_tree, self.moving_vertices.as_slice());
+        let moving_triangles = (&triangle_tree, self.moving_triangles.as_slice());
+        point_triangle(moving_vertices, moving_triangles);
+        point_triangle(moving_vertices, (&self.rigid_triangle_tree, &self.rigid_triangles));
+        point_triangle((&self.rigid_vertex_tree, &self.rigid_vertices), moving_triangles);
+        if let Some(tt) = &triangle_tree {
             for &(center, radius) in &s.spheres {
                 let mut query = boxes.of(&[center]);
                 query.mins -= PVector::splat(radius);
                 query.maxs += PVector::splat(radius);
-                for ti in bvh.intersect_aabb(&query) {
-                    let (t, gt) = s.triangles[ti as usize];
-                    if self.moves(&t) {
-                        f(&|at: &At| Self::point_triangle_constraint(at, center, t, radius), u32::MAX, gt);
-                    }
+                for k in tt.intersect_aabb(&query) {
+                    let (t, gt) = s.triangles[self.moving_triangles[k as usize] as usize];
+                    keep(Pair::PointTriangle { p: center, t, offset: radius }, u32::MAX, gt);
                 }
             }
         }
-        let edge_boxes: Vec<Aabb> = s.edges.iter().map(|(e, _)| boxes.of(e)).collect();
-        if !edge_boxes.is_empty() {
-            let bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &edge_boxes);
-            for (i, &(e, ge)) in s.edges.iter().enumerate() {
-                if !self.moves(&e) {
-                    continue;
+        if let Some(et) = &edge_tree {
+            let mut edge_edge = |i: u32, j: u32, other: &[u32]| {
+                let (e, ge) = s.edges[self.moving_edges[i as usize] as usize];
+                let (f, gf) = s.edges[other[j as usize] as usize];
+                if self.may_touch(ge, gf, &e, &f) {
+                    keep(Pair::EdgeEdge { e, f }, ge, gf);
                 }
-                for j in bvh.intersect_aabb(&edge_boxes[i]) {
-                    let (g, gg) = s.edges[j as usize];
-                    // Each moving pair once: from its lower index, or from the moving edge.
-                    if (j as usize > i || !self.moves(&g)) && self.may_touch(ge, gg, &e, &g) {
-                        f(&|at: &At| self.edge_edge_constraint(at, e, g), ge, gg);
-                    }
+            };
+            // A tree against itself: each overlapping pair of leaves once.
+            et.traverse_bvtt_single_tree::<false>(&mut BvhWorkspace::default(), &mut |i, j| {
+                edge_edge(i.min(j), i.max(j), &self.moving_edges)
+            });
+            if let Some(rt) = &self.rigid_edge_tree {
+                for (i, j) in et.leaf_pairs(rt, overlap) {
+                    edge_edge(i, j, &self.rigid_edges);
                 }
             }
         }
+        out
+    }
+
+    /// The pairs that can come within the contact distance anywhere on the straight path
+    /// from `x` to `x + dx` (with `dx` none: at `x`). A solver finds them once per step and
+    /// reads every trial state of its line search, and the next state's pairs, from them.
+    pub fn candidates(&self, x: &[V], dx: Option<&[V]>) -> Candidates {
+        let end: Option<Vec<V>> = dx.map(|dx| x.iter().zip(dx).map(|(a, b)| a + b).collect());
+        let boxes = Boxes { x, end: end.as_deref(), margin: Self::margin(self.dhat) };
+        Candidates { pairs: self.pairs(&boxes) }
     }
 
     /// The pairs within the contact distance at `x`, each once.
     pub fn constraints(&self, x: &[V]) -> Vec<Constraint> {
-        let mut out = Vec::new();
-        let boxes = Boxes { x, end: None, margin: self.dhat };
+        self.constraints_among(&self.candidates(x, None), x)
+    }
+
+    /// The pairs of `candidates` within the contact distance at `x`, with the planes' pairs.
+    pub fn constraints_among(&self, candidates: &Candidates, x: &[V]) -> Vec<Constraint> {
         let at = At::rest(x);
-        self.for_each_pair(&boxes, |build, ga, gb| {
-            let c = build(&at);
-            if c.distance(x).0 < self.dhat && !self.close_at_start(ga, gb, build) {
-                out.push(c);
-            }
-        });
+        let mut out: Vec<Constraint> =
+            candidates.pairs.iter().map(|pair| self.build(pair, &at)).filter(|c| c.distance(x).0 < self.dhat).collect();
         for &(n, c) in &self.surfaces.planes {
             for &(v, _) in &self.surfaces.vertices {
                 if self.deformable[v as usize] && n.dot(&x[v as usize]) - c < self.dhat {
@@ -368,19 +534,43 @@ impl Contact {
         }
     }
 
-    /// `kappa b''(d) grad d grad d^T`: the barrier's curvature along the contact normal. The
-    /// dropped term `b'(d) hess d` is negative semi-definite along the sliding directions
-    /// (b' < 0) and would be removed by the PSD projection.
-    pub fn add_hessian(&self, constraints: &[Constraint], x: &[V], sink: &mut dyn HessianSink) {
+    /// Projected: `kappa b''(d) grad d grad d^T`, the barrier's curvature along the contact
+    /// normal, PSD as it stands (a per-pair eigen-projection of the full Hessian would cost
+    /// more than the rest of the assembly). Exact: the full Hessian of `kappa b(d) m`,
+    /// including `b'(d) hess d`, the turning of the contact force with the surfaces.
+    pub fn add_hessian(&self, constraints: &[Constraint], x: &[V], sink: &mut dyn HessianSink, curvature: Curvature) {
         for c in constraints {
             let (d, u) = c.distance(x);
-            let ddb = self.kappa * barrier(d, self.dhat).2 * c.mollify(x).0;
-            let uu = u * u.transpose() * ddb;
+            let (b, db, ddb) = barrier(d, self.dhat);
+            let mut g = nalgebra::SVector::<f64, 12>::zeros();
+            for k in 0..c.len {
+                g.fixed_rows_mut::<3>(3 * k).copy_from(&(u * c.weights[k]));
+            }
+            let h = match curvature {
+                Curvature::Projected => g * g.transpose() * (self.kappa * ddb * c.mollify(x).0),
+                Curvature::Exact => {
+                    let local: Vec<V> = c.nodes[..c.len].iter().map(|&n| x[n as usize]).collect();
+                    let hd = match c.normal {
+                        Some(_) => Matrix12::zeros(),
+                        None => distance_hessian(&local, &c.weights[..c.len], &c.free_directions())
+                            .unwrap_or_else(Matrix12::zeros),
+                    };
+                    let barrier_hessian = (g * g.transpose() * ddb + hd * db) * self.kappa;
+                    match c.mollifier_derivatives(x) {
+                        None => barrier_hessian,
+                        Some((m, gm, hm)) => {
+                            barrier_hessian * m
+                                + (g * gm.transpose() + gm * g.transpose()) * (self.kappa * db)
+                                + hm * (self.kappa * b)
+                        }
+                    }
+                }
+            };
             for k in 0..c.len {
                 for l in 0..c.len {
                     let (a, b) = (c.nodes[k] as usize, c.nodes[l] as usize);
                     if a < b || (a == b && k == l) {
-                        sink.add(a, b, &(uu * (c.weights[k] * c.weights[l])));
+                        sink.add(a, b, &h.fixed_view::<3, 3>(3 * k, 3 * l).into_owned());
                     }
                 }
             }
@@ -403,14 +593,15 @@ impl Contact {
     /// The largest fraction of the step `dx` (at most 1) that keeps every pair apart, with
     /// each gap shrinking to no less than a tenth of what it was (additive CCD).
     pub fn max_step(&self, x: &[V], dx: &[V]) -> f64 {
-        let end: Vec<V> = x.iter().zip(dx).map(|(a, b)| a + b).collect();
-        let boxes = Boxes { x, end: Some(&end), margin: 1e-9 * (1.0 + self.dhat) };
+        self.max_step_among(&self.candidates(x, Some(dx)), x, dx)
+    }
+
+    /// `max_step` over pairs found for the path from `x` to `x + dx` (or a longer one).
+    pub fn max_step_among(&self, candidates: &Candidates, x: &[V], dx: &[V]) -> f64 {
         let mut t_max = 1.0f64;
-        self.for_each_pair(&boxes, |build, ga, gb| {
-            if !self.close_at_start(ga, gb, build) {
-                t_max = t_max.min(additive_ccd(build, x, dx, t_max));
-            }
-        });
+        for pair in &candidates.pairs {
+            t_max = t_max.min(additive_ccd(&|at: &At| self.build(pair, at), x, dx, t_max));
+        }
         for &(n, c) in &self.surfaces.planes {
             for &(v, _) in &self.surfaces.vertices {
                 let (d, rate) = (n.dot(&x[v as usize]) - c, n.dot(&dx[v as usize]));
@@ -517,5 +708,92 @@ mod tests {
             assert!(((dbp - dbm) / (2.0 * h) - ddb).abs() < 1e-5 * ddb.abs().max(1.0));
         }
         assert_eq!(barrier(0.6, dhat), (0.0, 0.0, 0.0));
+    }
+
+    /// A deformable square, a deformable tetrahedron's surface hovering over it (one vertex
+    /// over the interior, two over an edge, one edge nearly parallel to the square's edge so
+    /// that the mollifier acts), and a rigid sphere under the square.
+    fn scene() -> (Contact, Vec<V>) {
+        let x = vec![
+            V::new(0.0, 0.0, 0.0),
+            V::new(2.0, 0.0, 0.0),
+            V::new(2.0, 2.0, 0.0),
+            V::new(0.0, 2.0, 0.0),
+            V::new(0.08, 0.6, 0.3),
+            V::new(1.4, 0.9, 0.35),
+            V::new(0.1, 1.5, 0.32),
+            V::new(0.6, 1.0, 1.2),
+            V::new(1.2, 0.8, -0.9),
+        ];
+        let mut s = Surfaces::default();
+        s.add(&[[0, 1, 2], [0, 2, 3]], Some(0));
+        s.add(&[[4, 5, 6], [4, 7, 5], [5, 7, 6], [6, 7, 4]], Some(1));
+        s.spheres.push((8, 0.6));
+        let deformable = (0..x.len()).map(|i| i < 8).collect();
+        (Contact::new(s, 0.5, 3.0, false, deformable, x.clone()), x)
+    }
+
+    struct Dense(std::collections::BTreeMap<(usize, usize), nalgebra::Matrix3<f64>>);
+
+    impl HessianSink for Dense {
+        fn add(&mut self, a: usize, b: usize, m: &nalgebra::Matrix3<f64>) {
+            *self.0.entry((a, b)).or_insert_with(nalgebra::Matrix3::zeros) += m;
+        }
+    }
+
+    #[test]
+    fn exact_pair_hessian_matches_finite_differences() {
+        let (contact, x) = scene();
+        let constraints = contact.constraints(&x);
+        assert!(constraints.iter().any(|c| c.split == 1 && c.free_directions().len() == 2), "interior pair");
+        assert!(constraints.iter().any(|c| c.split == 1 && c.free_directions().len() == 1), "edge pair");
+        assert!(constraints.iter().any(|c| c.offset > 0.0), "sphere pair");
+        assert!(constraints.iter().any(|c| c.mollifier_derivatives(&x).is_some()), "mollified pair");
+        let mut dense = Dense(Default::default());
+        contact.add_hessian(&constraints, &x, &mut dense, Curvature::Exact);
+        let gradient = |y: &[V]| {
+            let mut g = vec![V::zeros(); y.len()];
+            contact.add_gradient(&contact.constraints(y), y, &mut g);
+            g
+        };
+        let h = 1e-6;
+        for n in 0..8 {
+            for c in 0..3 {
+                let (mut xp, mut xm) = (x.clone(), x.clone());
+                xp[n][c] += h;
+                xm[n][c] -= h;
+                let (gp, gm) = (gradient(&xp), gradient(&xm));
+                for m in 0..8 {
+                    let fd = (gp[m] - gm[m]) / (2.0 * h);
+                    let block = if m <= n {
+                        dense.0.get(&(m, n)).map(|b| b.column(c).into_owned())
+                    } else {
+                        dense.0.get(&(n, m)).map(|b| b.row(c).transpose())
+                    }
+                    .unwrap_or_else(V::zeros);
+                    assert!((fd - block).norm() < 1e-5 * (1.0 + fd.norm()), "({m},{n},{c}): {fd} vs {block}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pairs_found_for_a_path_serve_every_state_on_it() {
+        let (contact, x) = scene();
+        let dx: Vec<V> = (0..x.len())
+            .map(|i| if (4..8).contains(&i) { V::new(0.3, -0.2, -0.25 + 0.01 * i as f64) } else { V::zeros() })
+            .collect();
+        let candidates = contact.candidates(&x, Some(&dx));
+        let key = |c: &Constraint| (c.nodes, c.len);
+        for t in [0.0, 0.3, 0.7, 1.0] {
+            let y: Vec<V> = x.iter().zip(&dx).map(|(a, b)| a + b * t).collect();
+            let mut direct: Vec<_> = contact.constraints(&y).iter().map(key).collect();
+            let mut reused: Vec<_> = contact.constraints_among(&candidates, &y).iter().map(key).collect();
+            direct.sort();
+            reused.sort();
+            assert!(!direct.is_empty());
+            assert_eq!(direct, reused, "t = {t}");
+        }
+        assert_eq!(contact.max_step_among(&candidates, &x, &dx), contact.max_step(&x, &dx));
     }
 }

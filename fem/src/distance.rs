@@ -78,6 +78,100 @@ pub fn segment_segment(p0: &V, p1: &V, q0: &V, q1: &V) -> (f64, f64) {
     (s, t)
 }
 
+pub type Matrix12 = nalgebra::SMatrix<f64, 12, 12>;
+
+/// Hessian of the distance `|r|`, `r = sum_k w_k x_k`, over the pair's (up to four) nodes.
+///
+/// The closest points move with the nodes: along each free direction of the weights (`free`:
+/// the change of the weights per unit of that parameter, e.g. along the edge for a point-edge
+/// pair) the squared distance is minimal, so its Hessian is the Schur complement
+/// `D_xx - D_xt D_tt^-1 D_tx` of the problem in nodes and parameters. Clamped parameters
+/// (a vertex region, an edge end) are simply not free. Returns `None` at zero distance or
+/// where the parameters are not determined (parallel edges, which the mollifier fades out).
+pub fn distance_hessian(x: &[V], weights: &[f64], free: &[[f64; 4]]) -> Option<Matrix12> {
+    let n = x.len();
+    let r: V = (0..n).map(|k| x[k] * weights[k]).sum();
+    let s: Vec<V> = free.iter().map(|b| (0..n).map(|k| x[k] * b[k]).sum()).collect();
+    let mut h = Matrix12::zeros();
+    // D = |r|^2: D_xx = 2 w_k w_l I.
+    for k in 0..n {
+        for l in 0..n {
+            for c in 0..3 {
+                h[(3 * k + c, 3 * l + c)] = 2.0 * weights[k] * weights[l];
+            }
+        }
+    }
+    let m = free.len();
+    if m > 0 {
+        let mut dtt = nalgebra::DMatrix::<f64>::zeros(m, m);
+        for i in 0..m {
+            for j in 0..m {
+                dtt[(i, j)] = 2.0 * s[i].dot(&s[j]);
+            }
+        }
+        // D_xt: column i, node k: 2 (w_k s_i + B_ik r).
+        let mut dxt = nalgebra::DMatrix::<f64>::zeros(3 * n, m);
+        for i in 0..m {
+            for k in 0..n {
+                let v = (s[i] * weights[k] + r * free[i][k]) * 2.0;
+                for c in 0..3 {
+                    dxt[(3 * k + c, i)] = v[c];
+                }
+            }
+        }
+        let scale = dtt.diagonal().amax();
+        if !(scale > 0.0) || dtt.determinant().abs() <= 1e-12 * scale.powi(m as i32) {
+            return None;
+        }
+        let solved = dtt.cholesky()?.solve(&dxt.transpose());
+        let correction = &dxt * solved;
+        for a in 0..3 * n {
+            for b in 0..3 * n {
+                h[(a, b)] -= correction[(a, b)];
+            }
+        }
+    }
+    let d = r.norm();
+    if !(d > 0.0) {
+        return None;
+    }
+    // d = sqrt(D): grad d = grad D / (2 d), hess d = hess D / (2 d) - grad d grad d^T / d.
+    let u = r / d;
+    let mut g = nalgebra::SVector::<f64, 12>::zeros();
+    for k in 0..n {
+        g.fixed_rows_mut::<3>(3 * k).copy_from(&(u * weights[k]));
+    }
+    Some(h / (2.0 * d) - g * g.transpose() / d)
+}
+
+/// Free directions of point-triangle weights `[1, -w_a, -w_b, -w_c]`: one per triangle vertex
+/// beyond the first with a positive barycentric weight (none in a vertex region, one on an
+/// edge, two inside).
+pub fn point_triangle_free(w: &[f64; 3]) -> Vec<[f64; 4]> {
+    let on: Vec<usize> = (0..3).filter(|&k| w[k] > 0.0).collect();
+    on.iter()
+        .skip(1)
+        .map(|&k| {
+            let mut b = [0.0; 4];
+            b[1 + on[0]] = 1.0;
+            b[1 + k] = -1.0;
+            b
+        })
+        .collect()
+}
+
+/// Free directions of edge-edge weights `[1 - s, s, t - 1, -t]`: `s` and `t` where unclamped.
+pub fn segment_segment_free(s: f64, t: f64) -> Vec<[f64; 4]> {
+    let mut out = Vec::with_capacity(2);
+    if s > 0.0 && s < 1.0 {
+        out.push([-1.0, 1.0, 0.0, 0.0]);
+    }
+    if t > 0.0 && t < 1.0 {
+        out.push([0.0, 0.0, 1.0, -1.0]);
+    }
+    out
+}
+
 /// Whether segment `pq` crosses triangle `abc` (Moller-Trumbore, ends included).
 pub fn segment_crosses_triangle(p: &V, q: &V, a: &V, b: &V, c: &V) -> bool {
     let dir = q - p;
@@ -153,6 +247,56 @@ mod tests {
         );
         let d = (V::new(s, 0.0, 0.0) - (V::new(0.2, 1.0, 0.0) + V::new(1.8, 0.0, 0.0) * t)).norm();
         assert!((d - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn distance_hessian_matches_finite_differences_in_every_region() {
+        let tri = [V::new(0.0, 0.0, 0.0), V::new(2.0, 0.1, 0.0), V::new(0.3, 1.5, 0.2)];
+        let pt = |x: &[V]| {
+            let w = point_triangle(&x[0], &x[1], &x[2], &x[3]);
+            let weights = [1.0, -w[0], -w[1], -w[2]];
+            let r: V = (0..4).map(|k| x[k] * weights[k]).sum();
+            (r.norm(), weights, w)
+        };
+        let ee = |x: &[V]| {
+            let (s, t) = segment_segment(&x[0], &x[1], &x[2], &x[3]);
+            let weights = [1.0 - s, s, t - 1.0, -t];
+            let r: V = (0..4).map(|k| x[k] * weights[k]).sum();
+            (r.norm(), weights, [s, t, 0.0])
+        };
+        let mut cases: Vec<(Vec<V>, bool, usize)> = Vec::new();
+        // Point-triangle: interior, edge and vertex regions.
+        for (p, free) in [(V::new(0.6, 0.5, 0.7), 2), (V::new(1.0, -0.8, 0.3), 1), (V::new(-0.7, -0.5, 0.4), 0)] {
+            cases.push((vec![p, tri[0], tri[1], tri[2]], true, free));
+        }
+        // Edge-edge: crossing interiors, and one clamped at an end.
+        let e = [V::new(0.0, 0.0, 0.0), V::new(1.0, 0.1, 0.0)];
+        cases.push((vec![e[0], e[1], V::new(0.4, -1.0, 0.6), V::new(0.6, 1.0, 0.8)], false, 2));
+        cases.push((vec![e[0], e[1], V::new(1.5, -1.0, 0.6), V::new(1.4, 1.0, 0.8)], false, 1));
+        for (x, is_pt, expected_free) in cases {
+            let f = |y: &[V]| if is_pt { pt(y) } else { ee(y) };
+            let (_, weights, p) = f(&x);
+            let free = if is_pt { point_triangle_free(&[p[0], p[1], p[2]]) } else { segment_segment_free(p[0], p[1]) };
+            assert_eq!(free.len(), expected_free, "{p:?}");
+            let h = distance_hessian(&x, &weights, &free).unwrap();
+            let eps = 1e-5;
+            for a in 0..12 {
+                for b in 0..12 {
+                    let at = |da: f64, db: f64| {
+                        let mut y = x.clone();
+                        y[a / 3][a % 3] += da;
+                        y[b / 3][b % 3] += db;
+                        f(&y).0
+                    };
+                    let fd = (at(eps, eps) - at(eps, -eps) - at(-eps, eps) + at(-eps, -eps)) / (4.0 * eps * eps);
+                    assert!(
+                        (fd - h[(a, b)]).abs() < 1e-4 * (1.0 + h[(a, b)].abs()),
+                        "{is_pt} {p:?} ({a},{b}): {fd} vs {}",
+                        h[(a, b)]
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -170,7 +170,7 @@ impl ConsistentMass {
         pairs.sort_unstable();
         pairs.dedup();
         let dofs: &Dofs = &system.dofs;
-        let pattern = Arc::new(Pattern::new(dofs, pairs));
+        let pattern = Arc::new(Pattern::new(dofs, pairs, &[]));
         let mut m = Matrix::new(dofs, &pattern);
         for (b, e) in system.elastic.iter().enumerate() {
             let offset = system.body_nodes(b).start;
@@ -187,7 +187,7 @@ impl ConsistentMass {
                 }
             }
         }
-        let (factor, shift) = Factorizer::default().factor(&pattern, &m.values).ok()?;
+        let (factor, shift) = Factorizer::default().factor(&pattern, &m.values, 0.0, 1e4).ok()?;
         (shift == 0.0).then_some(ConsistentMass { factor })
     }
 

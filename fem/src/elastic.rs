@@ -1,11 +1,13 @@
-//! The elastic energy of one body, its gradient and its PSD-projected Hessian.
+//! The elastic energy of one body, its gradient and its Hessian (exact, or PSD-projected per
+//! element).
 //!
 //! With the nodal-pressure formulation the volumetric energy is `sum_a V_a U(J_a)`, where
 //! `J_a` averages the volume ratios of the tetrahedra around node `a`. Its Hessian couples
 //! every pair of nodes that share a neighbour (a two-ring stencil): the price of a linear
 //! tetrahedron that does not lock at `nu = 0.45`. The indefinite part (`U'(J) d^2 J`) is
-//! folded into each element's isotropic Hessian before projection; the rank-one nodal part
-//! `V_a U'' g_a g_a^T` is PSD already.
+//! folded into each element's isotropic Hessian before projection; the nodal part
+//! `V_a U'' g_a g_a^T` is PSD already, and goes to the sink as one rank-one term per node
+//! (`HessianSink::add_rank_one`), which the sparse system keeps one ring wide.
 
 use crate::isotropic::{SigmaDerivatives, Svd3, Vector9, cofactor};
 use crate::material::{Formulation, Material};
@@ -18,11 +20,38 @@ pub type Matrix12 = SMatrix<f64, 12, 12>;
 /// and `(b, a) = m^T`; `add(a, a, m)` for a diagonal block.
 pub trait HessianSink {
     fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>);
+
+    /// `weight g g^T`, with `g` given by node in increasing order; `key` names the term (the
+    /// node whose pressure it is), for sinks that keep such terms apart.
+    fn add_rank_one(&mut self, key: usize, vector: &[(usize, Vector3<f64>)], weight: f64) {
+        let _ = key;
+        outer_product(self, vector, weight);
+    }
+}
+
+/// `weight g g^T` block by block, for `g` sorted by node.
+pub fn outer_product<S: HessianSink + ?Sized>(sink: &mut S, vector: &[(usize, Vector3<f64>)], weight: f64) {
+    for (i, (na, ga)) in vector.iter().enumerate() {
+        for (nb, gb) in &vector[i..] {
+            sink.add(*na, *nb, &(ga * gb.transpose() * weight));
+        }
+    }
+}
+
+/// Which second derivatives an evaluation assembles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Curvature {
+    /// Each element's and each contact pair's Hessian made positive semi-definite on its own:
+    /// always factorable, and the safe choice far from equilibrium. Near it the discarded
+    /// negative parts (compressed elements, contact forces turning with the surfaces) leave
+    /// Newton converging only linearly.
+    Projected,
+    /// The true Hessian: positive semi-definite at a stable equilibrium, so it factors there
+    /// and Newton converges quadratically.
+    Exact,
 }
 
 pub struct Elastic {
-    /// Project each element's Hessian to PSD (always, except to test the exact Hessian).
-    pub project: bool,
     pub material: Material,
     pub formulation: Formulation,
     pub reference: Reference,
@@ -60,15 +89,7 @@ impl Elastic {
                 fill[n as usize] += 1;
             }
         }
-        Elastic {
-            project: true,
-            material,
-            formulation,
-            reference,
-            tets: mesh.tets.clone(),
-            node_tets_start: count,
-            node_tets,
-        }
+        Elastic { material, formulation, reference, tets: mesh.tets.clone(), node_tets_start: count, node_tets }
     }
 
     pub fn tets(&self) -> &[[u32; 4]] {
@@ -83,36 +104,34 @@ impl Elastic {
         &self.node_tets[self.node_tets_start[node]..self.node_tets_start[node + 1]]
     }
 
-    /// Pairs of local nodes `(a, b)`, `a <= b`, that the Hessian couples.
+    /// Pairs of local nodes `(a, b)`, `a <= b`, that the element Hessians couple (one ring);
+    /// the nodal-pressure terms couple each node's patch through `pressure_patches`.
     pub fn coupled_pairs(&self, out: &mut Vec<(u32, u32)>) {
-        let mut push_pairs = |nodes: &mut Vec<u32>| {
+        for tet in &self.tets {
+            let mut nodes = *tet;
             nodes.sort_unstable();
-            nodes.dedup();
             for (i, &a) in nodes.iter().enumerate() {
                 for &b in &nodes[i..] {
                     out.push((a, b));
                 }
             }
-        };
-        let mut nodes = Vec::new();
-        match self.formulation {
-            Formulation::Standard => {
-                for tet in &self.tets {
-                    nodes.clear();
-                    nodes.extend_from_slice(tet);
-                    push_pairs(&mut nodes);
-                }
-            }
-            Formulation::NodalPressure => {
-                for a in 0..self.node_count() {
-                    nodes.clear();
-                    for &t in self.tets_of(a) {
-                        nodes.extend_from_slice(&self.tets[t as usize]);
-                    }
-                    push_pairs(&mut nodes);
-                }
-            }
         }
+    }
+
+    /// For the nodal-pressure formulation, each node with the nodes of its patch (whose
+    /// positions its averaged `J` depends on), sorted; empty otherwise.
+    pub fn pressure_patches(&self) -> Vec<(u32, Vec<u32>)> {
+        if self.formulation != Formulation::NodalPressure {
+            return Vec::new();
+        }
+        (0..self.node_count())
+            .map(|a| {
+                let mut nodes: Vec<u32> = self.tets_of(a).iter().flat_map(|&t| self.tets[t as usize]).collect();
+                nodes.sort_unstable();
+                nodes.dedup();
+                (a as u32, nodes)
+            })
+            .collect()
     }
 
     fn deformation_gradient(&self, t: usize, x: &[Vector3<f64>]) -> Matrix3<f64> {
@@ -135,7 +154,7 @@ impl Elastic {
         &self,
         x: &[Vector3<f64>],
         mut gradient: Option<&mut [Vector3<f64>]>,
-        mut hessian: Option<(&mut dyn HessianSink, usize)>,
+        mut hessian: Option<(&mut dyn HessianSink, usize, Curvature)>,
     ) -> ElasticReport {
         let m = &self.material;
         let r = &self.reference;
@@ -198,7 +217,7 @@ impl Elastic {
                     grad[nodes[k] as usize] += p * g[k];
                 }
             }
-            let Some((sink, offset)) = hessian.as_mut() else { continue };
+            let Some((sink, offset, curvature)) = hessian.as_mut() else { continue };
             let volume = SigmaDerivatives::volume(&svd.sigma);
             let mut d = m.deviatoric(&svd.sigma);
             d.add_scaled(pressure[t], &volume);
@@ -206,7 +225,7 @@ impl Elastic {
                 let (_, _, ddu) = m.volumetric(volume.psi);
                 d.hessian += ddu * volume.gradient * volume.gradient.transpose();
             }
-            let h = d.hessian_f(svd, self.project) * r.volume[t];
+            let h = d.hessian_f(svd, *curvature == Curvature::Projected) * r.volume[t];
             let k12 = expand(&h, &g);
             for a in 0..4 {
                 for b in 0..4 {
@@ -218,7 +237,7 @@ impl Elastic {
                 }
             }
         }
-        if let (Formulation::NodalPressure, Some((sink, offset))) = (self.formulation, hessian.as_mut()) {
+        if let (Formulation::NodalPressure, Some((sink, offset, _))) = (self.formulation, hessian.as_mut()) {
             let cofactors: Vec<Matrix3<f64>> =
                 svds.iter().map(|s| s.compose(&SigmaDerivatives::volume(&s.sigma).gradient)).collect();
             let mut patch: Vec<(u32, Vector3<f64>)> = Vec::new();
@@ -241,12 +260,9 @@ impl Elastic {
                 }
                 patch.sort_unstable_by_key(|(n, _)| *n);
                 let c = r.nodal_volume[a] * m.volumetric(nodal_j[a]).2;
-                for (i, (na, ga)) in patch.iter().enumerate() {
-                    for (nb, gb) in &patch[i..] {
-                        let block = c * ga * gb.transpose();
-                        sink.add(*na as usize + *offset, *nb as usize + *offset, &block);
-                    }
-                }
+                let vector: Vec<(usize, Vector3<f64>)> =
+                    patch.iter().map(|(n, g)| (*n as usize + *offset, *g)).collect();
+                sink.add_rank_one(a + *offset, &vector, c);
             }
         }
         report
@@ -311,12 +327,11 @@ mod tests {
         let mesh = generate::block([2.0, 1.5, 1.0], [2, 2, 1]);
         for formulation in [Formulation::Standard, Formulation::NodalPressure] {
             for model in [Model::Corotational, Model::NeoHookean] {
-                let mut e = Elastic::new(&mesh, Material::new(model, 10.0, 0.45), formulation);
-                e.project = false;
+                let e = Elastic::new(&mesh, Material::new(model, 10.0, 0.45), formulation);
                 let x = perturbed(&mesh, 0.02);
                 let mut grad = vec![Vector3::zeros(); x.len()];
                 let mut dense = Dense(BTreeMap::new());
-                e.evaluate(&x, Some(&mut grad), Some((&mut dense, 0)));
+                e.evaluate(&x, Some(&mut grad), Some((&mut dense, 0, Curvature::Exact)));
                 let h = 1e-7;
                 for n in 0..x.len() {
                     for c in 0..3 {

@@ -118,6 +118,20 @@ impl SigmaDerivatives {
     pub fn hessian_f(&self, svd: &Svd3, project: bool) -> Matrix9 {
         let mut h = Matrix9::zeros();
         let clamp = |l: f64| if project { l.max(0.0) } else { l };
+        // The scaling block acts on `d_i = vec(u_i v_i^T)`. Unless it must be clipped, it
+        // enters as it is, `sum_ij A_ij d_i d_j^T`, without an eigensolve.
+        let clip = project && self.hessian.cholesky().is_none();
+        if !clip {
+            let d: [Vector9; 3] = [0, 1, 2].map(|i| {
+                let q = svd.u.column(i) * svd.v.column(i).transpose();
+                Vector9::from_column_slice(q.as_slice())
+            });
+            for i in 0..3 {
+                for j in 0..3 {
+                    h += self.hessian[(i, j)] * d[i] * d[j].transpose();
+                }
+            }
+        }
         let mut add_mode = |lambda: f64, m: Matrix3<f64>| {
             if lambda == 0.0 {
                 return;
@@ -126,10 +140,12 @@ impl SigmaDerivatives {
             let q = Vector9::from_column_slice(q.as_slice());
             h += lambda * q * q.transpose();
         };
-        let eig = SymmetricEigen::new(self.hessian);
-        for k in 0..3 {
-            let z = eig.eigenvectors.column(k);
-            add_mode(clamp(eig.eigenvalues[k]), Matrix3::from_diagonal(&z.into_owned()));
+        if clip {
+            let eig = SymmetricEigen::new(self.hessian);
+            for k in 0..3 {
+                let z = eig.eigenvectors.column(k);
+                add_mode(clamp(eig.eigenvalues[k]), Matrix3::from_diagonal(&z.into_owned()));
+            }
         }
         let s = std::f64::consts::FRAC_1_SQRT_2;
         for k in 0..3 {

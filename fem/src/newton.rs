@@ -1,11 +1,20 @@
-//! Projected Newton minimisation of the system energy, with every step limited by CCD.
+//! Newton minimisation of the system energy, with every step limited by CCD.
 //!
 //! One minimiser serves the quasi-static solver (the energy as it is) and implicit Euler
 //! (the energy plus inertia). Convergence is on the force residual relative to the largest
 //! nodal force; the line search is backtracking Armijo on the energy, which is infinite
 //! wherever the contact barrier forbids a state.
+//!
+//! The Hessian is projected (each element and contact pair PSD on its own) until whole steps
+//! stop halving the residual; then the exact Hessian is tried, and kept while it factors
+//! without more than a tiny shift and its steps are taken whole. Projection alone converges only
+//! linearly once organs rest against each other (on the study-size scene, 0.9 per
+//! iteration for 90 iterations), because it discards the curvature of compressed elements and
+//! of contact forces turning with the surfaces; near a stable equilibrium the exact Hessian
+//! is positive definite and converges quadratically.
 
 use crate::contact::Constraint;
+use crate::elastic::Curvature;
 use crate::sparse::{Factorizer, Matrix, Pattern};
 use crate::system::{Inertia, Load, System};
 use nalgebra::Vector3;
@@ -20,12 +29,16 @@ pub struct NewtonOptions {
     /// Force residual relative to the largest nodal force. The default, 1e-6, moves the
     /// organs' surfaces by far less than a voxel; validation problems ask for 1e-9.
     pub tolerance: f64,
+    /// Give up (`Stalled`) after this many iterations without halving the best residual so
+    /// far: the incremental loader then halves the load step, which converges in a fraction
+    /// of the iterations that crawling along a shallow valley at full load takes.
+    pub patience: usize,
     pub deadline: Option<Instant>,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        NewtonOptions { max_iterations: 200, tolerance: 1e-6, deadline: None }
+        NewtonOptions { max_iterations: 200, tolerance: 1e-6, patience: 40, deadline: None }
     }
 }
 
@@ -34,10 +47,18 @@ impl Default for NewtonOptions {
 pub struct Stats {
     pub iterations: usize,
     pub factorizations: usize,
+    /// Iterations that tried the exact Hessian, and those of them that fell back because it
+    /// was indefinite.
+    pub exact_attempts: usize,
+    pub exact_fallbacks: usize,
     pub symbolic_analyses: usize,
+    /// Numeric factorisations including those that failed and were shifted.
+    pub factorization_attempts: usize,
     pub energy_evaluations: usize,
     pub assembly: Duration,
     pub factorization: Duration,
+    /// The part of `factorization` spent in symbolic analyses.
+    pub symbolic: Duration,
     pub contact: Duration,
     pub line_search: Duration,
 }
@@ -46,10 +67,14 @@ impl Stats {
     pub fn add(&mut self, o: &Stats) {
         self.iterations += o.iterations;
         self.factorizations += o.factorizations;
+        self.exact_attempts += o.exact_attempts;
+        self.exact_fallbacks += o.exact_fallbacks;
         self.symbolic_analyses += o.symbolic_analyses;
         self.energy_evaluations += o.energy_evaluations;
         self.assembly += o.assembly;
         self.factorization += o.factorization;
+        self.symbolic += o.symbolic;
+        self.factorization_attempts += o.factorization_attempts;
         self.contact += o.contact;
         self.line_search += o.line_search;
     }
@@ -85,17 +110,42 @@ pub struct Workspace {
 }
 
 impl Workspace {
+    /// A pattern holding the pairs of `constraints`: the current one if it does, else the
+    /// union of both. Contact pairs come and go from one iteration to the next; a pattern
+    /// that only grows stops changing once the organs have settled, and with it the
+    /// symbolic analysis (a third of a numeric factorisation here) is done for good.
     fn pattern(&mut self, system: &System, constraints: &[Constraint]) -> Arc<Pattern> {
         let pairs = system.pattern_pairs(constraints);
-        match &self.pattern {
-            Some(p) if p.node_pairs() == pairs.as_slice() => p.clone(),
-            _ => {
-                let p = Arc::new(Pattern::new(&system.dofs, pairs));
-                self.pattern = Some(p.clone());
-                p
+        if let Some(p) = &self.pattern {
+            if is_sorted_subset(&pairs, p.node_pairs()) {
+                return p.clone();
             }
         }
+        let pairs = match &self.pattern {
+            Some(p) => {
+                let mut union = [p.node_pairs(), pairs.as_slice()].concat();
+                union.sort_unstable();
+                union.dedup();
+                union
+            }
+            None => pairs,
+        };
+        let p = Arc::new(Pattern::new(&system.dofs, pairs, system.pressure_patches()));
+        self.pattern = Some(p.clone());
+        p
     }
+}
+
+/// Whether every element of sorted `a` is in sorted `b`.
+fn is_sorted_subset<T: Ord>(a: &[T], b: &[T]) -> bool {
+    let mut rest = b;
+    for x in a {
+        match rest.binary_search(x) {
+            Ok(k) => rest = &rest[k + 1..],
+            Err(_) => return false,
+        }
+    }
+    true
 }
 
 /// The largest free-component residual at `gradient`, relative to `scale`.
@@ -123,17 +173,27 @@ pub fn minimize(
 ) -> End {
     let n = system.dofs.free();
     let mut residual = f64::INFINITY;
-    for _ in 0..options.max_iterations {
+    let mut exact = false;
+    let mut previous_residual = f64::INFINITY;
+    // After the exact Hessian proved indefinite, wait before trying it again, twice as long
+    // after each failure (up to 16 iterations): a solve crawling far from equilibrium would
+    // otherwise pay a wasted assembly and factorisation at every iteration.
+    let (mut exact_wait, mut exact_backoff) = (0usize, 1usize);
+    // The contact pairs at `x`: found from the previous step's candidates after the first.
+    let mut pairs_at_x: Option<Vec<Constraint>> = None;
+    let (mut best_residual, mut best_at) = (f64::INFINITY, 0);
+    for iteration in 0..options.max_iterations {
         if options.deadline.is_some_and(|d| Instant::now() > d) {
             return End::Deadline { residual };
         }
         let t0 = Instant::now();
-        let constraints = system.contact.constraints(x);
+        let constraints = pairs_at_x.take().unwrap_or_else(|| system.contact.constraints(x));
         ws.stats.contact += t0.elapsed();
         let t1 = Instant::now();
         let pattern = ws.pattern(system, &constraints);
+        let curvature = if exact { Curvature::Exact } else { Curvature::Projected };
         let mut matrix = Matrix::new(&system.dofs, &pattern);
-        let eval = system.evaluate(x, constraints, load, inertia, Some(&mut matrix));
+        let eval = system.evaluate(x, constraints, load, inertia, Some((&mut matrix, curvature)));
         ws.stats.assembly += t1.elapsed();
         ws.stats.iterations += 1;
         debug_assert_eq!(matrix.missed, 0, "Hessian entries outside the pattern");
@@ -145,13 +205,54 @@ pub fn minimize(
         if residual <= options.tolerance && !volumes_need_penalty {
             return End::Converged { residual };
         }
+        if residual <= 0.5 * best_residual {
+            best_residual = residual;
+            best_at = iteration;
+        } else if iteration - best_at > options.patience {
+            return End::Stalled { residual };
+        }
         let t2 = Instant::now();
-        let (factor, _shift) = match ws.factorizer.factor(&pattern, &matrix.values) {
-            Ok(f) => f,
-            Err(_) => return End::Stalled { residual },
+        let factored = match curvature {
+            // One attempt, with a shift at rounding level for the modes that only contact
+            // holds: if that fails, the exact Hessian is indefinite here. (Shifting it further,
+            // Levenberg-Marquardt style, up to 1e-2 of the diagonal, cost a third more
+            // factorisations on the study-size scene and did not help at twice its size.)
+            Curvature::Exact => {
+                ws.stats.exact_attempts += 1;
+                ws.factorizer.factor(&pattern, &matrix.values, 1e-8, 1e-8).ok()
+            }
+            Curvature::Projected => None,
+        };
+        let mut used = curvature;
+        let (factor, shift) = match factored {
+            Some(f) => f,
+            None => {
+                if curvature == Curvature::Exact {
+                    ws.stats.exact_fallbacks += 1;
+                    exact_wait = exact_backoff;
+                    exact_backoff = (2 * exact_backoff).min(16);
+                    matrix.values.iter_mut().for_each(|v| *v = 0.0);
+                    let t = Instant::now();
+                    system.evaluate(
+                        x,
+                        eval.constraints.clone(),
+                        load,
+                        inertia,
+                        Some((&mut matrix, Curvature::Projected)),
+                    );
+                    ws.stats.assembly += t.elapsed();
+                    used = Curvature::Projected;
+                }
+                match ws.factorizer.factor(&pattern, &matrix.values, 0.0, 1e4) {
+                    Ok(f) => f,
+                    Err(_) => return End::Stalled { residual },
+                }
+            }
         };
         ws.stats.factorizations += 1;
         ws.stats.symbolic_analyses = ws.factorizer.symbolic_analyses;
+        ws.stats.factorization_attempts = ws.factorizer.numeric_attempts;
+        ws.stats.symbolic = ws.factorizer.symbolic_time;
         let to_free = |v: &[V]| {
             let mut out = vec![0.0; n];
             for (a, g) in v.iter().enumerate() {
@@ -219,7 +320,9 @@ pub fn minimize(
         let mut alpha = if longest > cap { cap / longest } else { 1.0 };
         let t3 = Instant::now();
         let scaled: Vec<V> = dx.iter().map(|d| d * alpha).collect();
-        alpha *= system.contact.max_step(x, &scaled);
+        let candidates = system.contact.candidates(x, Some(&scaled));
+        alpha *= system.contact.max_step_among(&candidates, x, &scaled);
+        let bounded = alpha;
         ws.stats.contact += t3.elapsed();
         let t4 = Instant::now();
         let e0 = eval.energy;
@@ -229,25 +332,48 @@ pub fn minimize(
             for a in 0..system.node_count {
                 trial[a] = x[a] + dx[a] * alpha;
             }
-            let e = system.energy(&trial, load, inertia);
+            let trial_pairs = system.contact.constraints_among(&candidates, &trial);
+            let e = system.energy_with(&trial, &trial_pairs, load, inertia);
             ws.stats.energy_evaluations += 1;
             if e.is_finite() && e <= e0 + 1e-4 * alpha * slope {
                 accepted = true;
+                pairs_at_x = Some(trial_pairs);
                 break;
             }
             // Near the solution the energy change drops below the energy's rounding; then a
             // step counts if it lowers the residual (checked once, at the full step).
             if e.is_finite() && alpha == 1.0 && (e - e0).abs() <= 1e-12 * e0.abs() {
-                let c = system.contact.constraints(&trial);
-                let at_trial = system.evaluate(&trial, c, load, inertia, None);
+                let at_trial = system.evaluate(&trial, trial_pairs, load, inertia, None);
                 if relative_residual(system, &at_trial.gradient, at_trial.force_scale) < residual {
                     accepted = true;
+                    pairs_at_x = Some(at_trial.constraints);
                     break;
                 }
             }
             alpha *= 0.5;
         }
         ws.stats.line_search += t4.elapsed();
+        tracing::debug!(
+            iteration = ws.stats.iterations,
+            residual,
+            contacts = eval.constraints.len(),
+            tried_exact = curvature == Curvature::Exact,
+            exact = used == Curvature::Exact,
+            shift,
+            ccd = bounded,
+            alpha,
+            energy = e0,
+            "newton step"
+        );
+        // Exact while its steps are taken whole; from projected once a whole step has
+        // stopped halving the residual (linear convergence setting in).
+        let full = accepted && alpha == 1.0;
+        if used == Curvature::Exact {
+            exact_backoff = 1;
+        }
+        exact_wait = exact_wait.saturating_sub(1);
+        exact = full && exact_wait == 0 && (used == Curvature::Exact || residual > 0.5 * previous_residual);
+        previous_residual = residual;
         if !accepted {
             return if residual <= 10.0 * options.tolerance {
                 End::Converged { residual }

@@ -7,11 +7,11 @@
 //! out of the sparse matrix and returned as a vector for a Woodbury update.
 
 use crate::contact::{Constraint, Contact, Surfaces};
-use crate::elastic::{Elastic, ElasticReport, HessianSink};
+use crate::elastic::{Curvature, Elastic, ElasticReport, HessianSink};
 use crate::isotropic::Matrix9;
 use crate::mesh::enclosed_volume;
 use crate::scene::{Scene, SceneError};
-use crate::sparse::Dofs;
+use crate::sparse::{Dofs, Pattern};
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
 type V = Vector3<f64>;
@@ -58,6 +58,9 @@ pub struct System {
     pub lumens: Vec<Lumen>,
     pub contact: Contact,
     base_pairs: Vec<(u32, u32)>,
+    /// Each nodal-pressure node (global) with the nodes of its patch: the rank-one terms that
+    /// the sparse system keeps as extra unknowns.
+    pressure_patches: Vec<(u32, Vec<u32>)>,
     /// Lumped mass per node (tonne).
     pub mass: Vec<f64>,
     /// Bounding-box diagonal of the start state (mm): the scale for divergence checks.
@@ -89,6 +92,7 @@ impl System {
         let mut surfaces = Surfaces::default();
         let mut lumens = Vec::new();
         let mut base_pairs = Vec::new();
+        let mut pressure_patches = Vec::new();
         let mut stiffest: f64 = 0.0;
         let mut area_sum = 0.0;
         let mut area_count = 0usize;
@@ -110,6 +114,10 @@ impl System {
             let mut pairs = Vec::new();
             e.coupled_pairs(&mut pairs);
             base_pairs.extend(pairs.into_iter().map(|(i, j)| (i + offset as u32, j + offset as u32)));
+            let o = offset as u32;
+            pressure_patches.extend(
+                e.pressure_patches().into_iter().map(|(a, nodes)| (a + o, nodes.into_iter().map(|n| n + o).collect())),
+            );
             let shift = |t: &[u32; 3]| t.map(|i| i + offset as u32);
             let mut lumen_triangles = Vec::new();
             for s in body.mesh.surfaces() {
@@ -174,6 +182,7 @@ impl System {
             lumens,
             contact,
             base_pairs,
+            pressure_patches,
             mass,
             size: (hi - lo).norm().max(1e-9),
         })
@@ -181,6 +190,15 @@ impl System {
 
     pub fn body_nodes(&self, b: usize) -> std::ops::Range<usize> {
         self.body_offsets[b]..self.body_offsets[b] + self.elastic[b].node_count()
+    }
+
+    pub fn pressure_patches(&self) -> &[(u32, Vec<u32>)] {
+        &self.pressure_patches
+    }
+
+    /// The sparse pattern for the given contact pairs.
+    pub fn pattern(&self, constraints: &[Constraint]) -> Pattern {
+        Pattern::new(&self.dofs, self.pattern_pairs(constraints), &self.pressure_patches)
     }
 
     /// Node pairs of the sparse pattern for the given contact pairs, sorted and unique.
@@ -209,8 +227,12 @@ impl System {
 
     /// Energy alone (for line searches); infinite where the barrier forbids `x`.
     pub fn energy(&self, x: &[V], load: &Load, inertia: Option<&Inertia>) -> f64 {
-        let constraints = self.contact.constraints(x);
-        let mut e = self.contact.energy(&constraints, x);
+        self.energy_with(x, &self.contact.constraints(x), load, inertia)
+    }
+
+    /// Energy alone with the contact pairs at `x` already found.
+    pub fn energy_with(&self, x: &[V], constraints: &[Constraint], load: &Load, inertia: Option<&Inertia>) -> f64 {
+        let mut e = self.contact.energy(constraints, x);
         if !e.is_finite() {
             return e;
         }
@@ -239,7 +261,7 @@ impl System {
         e
     }
 
-    /// Energy, gradient and, given a sink, the PSD Hessian of the sparse part.
+    /// Energy, gradient and, given a sink, the Hessian of the sparse part.
     /// `constraints` are the contact pairs at `x` (from `contact.constraints`), found first
     /// because the sparse pattern depends on them.
     pub fn evaluate(
@@ -248,16 +270,17 @@ impl System {
         constraints: Vec<Constraint>,
         load: &Load,
         inertia: Option<&Inertia>,
-        mut hessian: Option<&mut dyn HessianSink>,
+        mut hessian: Option<(&mut dyn HessianSink, Curvature)>,
     ) -> Evaluation {
+        let curvature = hessian.as_ref().map_or(Curvature::Projected, |h| h.1);
         let mut energy = self.contact.energy(&constraints, x);
         let mut gradient = vec![V::zeros(); self.node_count];
         let mut reports = Vec::with_capacity(self.elastic.len());
         for (b, el) in self.elastic.iter().enumerate() {
             let range = self.body_nodes(b);
             let offset = range.start;
-            let sink: Option<(&mut dyn HessianSink, usize)> = match hessian {
-                Some(ref mut h) => Some((&mut **h, offset)),
+            let sink: Option<(&mut dyn HessianSink, usize, Curvature)> = match hessian {
+                Some((ref mut h, c)) => Some((&mut **h, offset, c)),
                 None => None,
             };
             let report = el.evaluate(&x[range.clone()], Some(&mut gradient[range]), sink);
@@ -275,8 +298,8 @@ impl System {
         }
         if energy.is_finite() {
             self.contact.add_gradient(&constraints, x, &mut gradient);
-            if let Some(h) = hessian.as_deref_mut() {
-                self.contact.add_hessian(&constraints, x, h);
+            if let Some((h, _)) = hessian.as_mut() {
+                self.contact.add_hessian(&constraints, x, &mut **h, curvature);
             }
         }
         if let Some(inertia) = inertia {
@@ -287,7 +310,7 @@ impl System {
                 // Inertia is a force like the others: it sets the residual's scale too.
                 force_scale = force_scale.max(inertial.amax());
                 gradient[a] += inertial;
-                if let Some(h) = hessian.as_deref_mut() {
+                if let Some((h, _)) = hessian.as_mut() {
                     if m > 0.0 {
                         h.add(a, a, &Matrix3::from_diagonal_element(m));
                     }
@@ -311,10 +334,18 @@ impl System {
             for (g, d) in gradient.iter_mut().zip(&gv) {
                 *g += d * coefficient;
             }
-            if let Some(h) = hessian.as_deref_mut() {
+            if let Some((h, _)) = hessian.as_mut() {
                 if coefficient != 0.0 {
+                    // Any fixed origin splits the volume into triangle shares; the lumen's
+                    // centroid keeps each share's curvature small, so projecting it per
+                    // triangle discards little.
+                    let mut centre = V::zeros();
                     for t in &lumen.triangles {
-                        add_volume_curvature(h, t, x, coefficient);
+                        centre += x[t[0] as usize];
+                    }
+                    centre /= lumen.triangles.len().max(1) as f64;
+                    for t in &lumen.triangles {
+                        add_volume_curvature(&mut **h, t, x, &centre, coefficient, curvature);
                     }
                 }
             }
@@ -325,25 +356,39 @@ impl System {
     }
 }
 
-/// The PSD part of `coefficient * d^2 V_t`, where `V_t = -x_i . (x_j x x_k) / 6` is a lumen
-/// triangle's share of the volume: the follower-pressure stiffness.
-fn add_volume_curvature(sink: &mut dyn HessianSink, t: &[u32; 3], x: &[V], coefficient: f64) {
+/// `coefficient * d^2 V_t` (made PSD when projected), where
+/// `V_t = -(x_i - o) . ((x_j - o) x (x_k - o)) / 6` is a lumen triangle's share of the volume
+/// seen from the fixed point `o`: the follower-pressure stiffness.
+fn add_volume_curvature(
+    sink: &mut dyn HessianSink,
+    t: &[u32; 3],
+    x: &[V],
+    origin: &V,
+    coefficient: f64,
+    curvature: Curvature,
+) {
     let [i, j, k] = t.map(|n| n as usize);
     // d^2 (x_i . x_j x x_k) / dx_i dx_j = -[x_k]x, and cyclically.
     let mut h = Matrix9::zeros();
     let blocks = [(0, 1, k), (1, 2, i), (2, 0, j)];
     for (a, b, c) in blocks {
-        let m = -x[c].cross_matrix() * (-coefficient / 6.0);
+        let m = -(x[c] - origin).cross_matrix() * (-coefficient / 6.0);
         h.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&m);
         h.fixed_view_mut::<3, 3>(3 * b, 3 * a).copy_from(&m.transpose());
     }
-    let eig = SymmetricEigen::new(h);
-    let mut p = Matrix9::zeros();
-    for (l, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
-        if *l > 0.0 {
-            p += v * v.transpose() * *l;
+    let p = match curvature {
+        Curvature::Exact => h,
+        Curvature::Projected => {
+            let eig = SymmetricEigen::new(h);
+            let mut p = Matrix9::zeros();
+            for (l, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
+                if *l > 0.0 {
+                    p += v * v.transpose() * *l;
+                }
+            }
+            p
         }
-    }
+    };
     let nodes = [i, j, k];
     for a in 0..3 {
         for b in 0..3 {

@@ -8,11 +8,12 @@
 
 use anyhow::{Context, Result};
 use brachyfit_fem::dynamics::{self, DynamicOptions, Integrator, Mass};
+use brachyfit_fem::elastic::Curvature;
 use brachyfit_fem::generate::ellipsoidal_shell;
 use brachyfit_fem::material::{Material, Model};
 use brachyfit_fem::newton::NewtonOptions;
 use brachyfit_fem::scene::{Body, Scene};
-use brachyfit_fem::sparse::{Matrix, Pattern};
+use brachyfit_fem::sparse::Matrix;
 use brachyfit_fem::statics::{StaticOptions, solve_system};
 use brachyfit_fem::system::System;
 use nalgebra::Vector3;
@@ -86,10 +87,10 @@ fn shortest_edge(scene: &Scene) -> f64 {
 
 /// `omega_max^2` of `M^-1 K` at rest by power iteration on `M^-1/2 K M^-1/2`.
 fn largest_frequency(system: &System) -> f64 {
-    let pattern = std::sync::Arc::new(Pattern::new(&system.dofs, system.pattern_pairs(&[])));
+    let pattern = system.pattern(&[]);
     let mut k = Matrix::new(&system.dofs, &pattern);
     let load = system.final_load();
-    system.evaluate(&system.start, Vec::new(), &load, None, Some(&mut k));
+    system.evaluate(&system.start, Vec::new(), &load, None, Some((&mut k, Curvature::Projected)));
     let n = system.dofs.free();
     let mut inv_sqrt_m = vec![0.0; n];
     for a in 0..system.node_count {
