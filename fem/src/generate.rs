@@ -171,6 +171,27 @@ mod tests {
         let surfaces = shell.surfaces();
         assert_eq!(surfaces.len(), 2);
     }
+
+    #[test]
+    fn the_rod_is_a_closed_capsule_oriented_like_the_other_surfaces() {
+        let (v, t) = rod_surface(4.0, -25.0, 25.0, 40, 8, 15);
+        assert_eq!(t.len(), 2400);
+        let exact = std::f64::consts::PI * 16.0 * 50.0 + 4.0 / 3.0 * std::f64::consts::PI * 64.0;
+        let volume = crate::mesh::enclosed_volume(&v, &t);
+        let (e, et) = ellipsoid_surface(Vector3::zeros(), Vector3::new(1.0, 1.0, 1.0), 4);
+        let reference = crate::mesh::enclosed_volume(&e, &et);
+        assert_eq!(volume.signum(), reference.signum());
+        assert!((volume.abs() / exact - 1.0).abs() < 0.01, "{volume} vs {exact}");
+        // Closed: every edge in exactly two triangles.
+        let mut edges = std::collections::HashMap::new();
+        for tri in &t {
+            for k in 0..3 {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+            }
+        }
+        assert!(edges.values().all(|&n| n == 2));
+    }
 }
 /// An ellipsoidal shell with semi-axes `axes` (outer wall) and wall thickness `wall`, centred
 /// at `centre`, one layer of prisms through the wall: the shape of a hollow organ.
@@ -190,19 +211,55 @@ pub fn ellipsoid_surface(centre: Vector3<f64>, axes: Vector3<f64>, n: usize) -> 
     (dirs.iter().map(|d| centre + d.component_mul(&axes)).collect(), triangles)
 }
 
-/// A capsule-like rigid rod along `z` (a tandem applicator) of `radius` from `z0` to `z1`:
-/// a cube-sphere of `n x n` cells per face split at its equator and stretched.
-pub fn rod_surface(radius: f64, z0: f64, z1: f64, n: usize) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
-    let (dirs, triangles) = cube_sphere(n);
-    // Stretch a sphere into a capsule: the upper half moves up, the lower half down.
-    let vertices = dirs
-        .iter()
-        .map(|d| {
-            let p = d * radius;
-            let shift = if d.z >= 0.0 { z1 } else { z0 };
-            Vector3::new(p.x, p.y, p.z + shift)
-        })
-        .collect();
+/// A capsule (a tandem applicator) along `z` of `radius` from `z0` to `z1`: `around`
+/// segments per ring, `cap` rings per hemispherical end and `length` segments along the
+/// cylinder, so that no triangle is a sliver. Outward-oriented.
+pub fn rod_surface(
+    radius: f64,
+    z0: f64,
+    z1: f64,
+    around: usize,
+    cap: usize,
+    length: usize,
+) -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
+    let (around, cap, length) = (around.max(3), cap.max(1), length.max(1));
+    // The profile from the bottom pole to the top pole: (ring radius, z).
+    let mut profile = Vec::new();
+    for k in 1..=cap {
+        let phi = std::f64::consts::FRAC_PI_2 * k as f64 / cap as f64;
+        profile.push((radius * phi.sin(), z0 - radius * phi.cos()));
+    }
+    for k in 1..length {
+        profile.push((radius, z0 + (z1 - z0) * k as f64 / length as f64));
+    }
+    for k in (1..=cap).rev() {
+        let phi = std::f64::consts::FRAC_PI_2 * k as f64 / cap as f64;
+        profile.push((radius * phi.sin(), z1 + radius * phi.cos()));
+    }
+    let mut vertices = vec![Vector3::new(0.0, 0.0, z0 - radius)];
+    for &(r, z) in &profile {
+        for j in 0..around {
+            let t = std::f64::consts::TAU * j as f64 / around as f64;
+            vertices.push(Vector3::new(r * t.cos(), r * t.sin(), z));
+        }
+    }
+    let top = vertices.len() as u32;
+    vertices.push(Vector3::new(0.0, 0.0, z1 + radius));
+    let ring = |i: usize, j: usize| (1 + i * around + j % around) as u32;
+    let mut triangles = Vec::new();
+    for j in 0..around {
+        triangles.push([0, ring(0, j + 1), ring(0, j)]);
+    }
+    for i in 0..profile.len() - 1 {
+        for j in 0..around {
+            triangles.push([ring(i, j), ring(i, j + 1), ring(i + 1, j + 1)]);
+            triangles.push([ring(i, j), ring(i + 1, j + 1), ring(i + 1, j)]);
+        }
+    }
+    let last = profile.len() - 1;
+    for j in 0..around {
+        triangles.push([top, ring(last, j), ring(last, j + 1)]);
+    }
     (vertices, triangles)
 }
 
@@ -229,8 +286,9 @@ pub fn study_scene(scale: f64) -> crate::scene::Scene {
         bladder.nodes.iter().map(|x| if x.z < bl_centre.z - bl_axes.z + 10.0 { 0b100 } else { 0 }).collect();
     let lumen = bladder.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| -s.signed_volume).unwrap_or(0.0);
     bl_body.lumen_volume = Some(1.3 * lumen);
-    // The rod: 1,200 triangles, radius 4 mm, inside the lumen (inner semi-axes 13 x 11).
-    let (rod_v, rod_t) = rod_surface(4.0, -25.0, 25.0, 10);
+    // The rod: 2,400 triangles (the study's applicator has ~2,500), radius 4 mm, inside the
+    // lumen (inner semi-axes 13 x 11).
+    let (rod_v, rod_t) = rod_surface(4.0, -25.0, 25.0, 40, 8, 15);
     let (cav_v, cav_t) = ellipsoid_surface(
         Vector3::new(14.0, 0.0, 0.0),
         Vector3::new(36.0, 22.0, 46.0),

@@ -148,6 +148,19 @@ fn is_sorted_subset<T: Ord>(a: &[T], b: &[T]) -> bool {
     true
 }
 
+/// The node with the largest free-component residual: where a slow solve is stuck.
+fn worst_node(system: &System, gradient: &[V]) -> usize {
+    let mut worst = (0.0, 0);
+    for (a, g) in gradient.iter().enumerate() {
+        for c in 0..3 {
+            if system.dofs.is_free(3 * a + c) && g[c].abs() > worst.0 {
+                worst = (g[c].abs(), a);
+            }
+        }
+    }
+    worst.1
+}
+
 /// The largest free-component residual at `gradient`, relative to `scale`.
 fn relative_residual(system: &System, gradient: &[V], scale: f64) -> f64 {
     let mut r: f64 = 0.0;
@@ -357,6 +370,7 @@ pub fn minimize(
             iteration = ws.stats.iterations,
             residual,
             contacts = eval.constraints.len(),
+            worst_node = worst_node(system, &eval.gradient),
             tried_exact = curvature == Curvature::Exact,
             exact = used == Curvature::Exact,
             shift,
