@@ -221,16 +221,6 @@ pub struct Candidates {
     pairs: Vec<Pair>,
 }
 
-impl Candidates {
-    pub fn len(&self) -> usize {
-        self.pairs.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.pairs.is_empty()
-    }
-}
-
 pub struct Contact {
     pub surfaces: Surfaces,
     pub dhat: f64,
@@ -251,6 +241,12 @@ pub struct Contact {
     rigid_triangle_tree: Option<Bvh>,
     rigid_edge_tree: Option<Bvh>,
     rigid_vertex_tree: Option<Bvh>,
+}
+
+/// A tree over the boxes of the primitives `ids` (none for none).
+fn tree(ids: &[u32], of: &dyn Fn(u32) -> Aabb) -> Option<Bvh> {
+    let leaves: Vec<Aabb> = ids.iter().map(|&i| of(i)).collect();
+    (!leaves.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves))
 }
 
 fn aabb(points: &[&V], margin: f64) -> Aabb {
@@ -307,10 +303,6 @@ impl Contact {
         let (moving_edges, rigid_edges) = split(surfaces.edges.iter().map(|(e, _)| moves(e)).collect());
         let (moving_vertices, rigid_vertices) = split(surfaces.vertices.iter().map(|(v, _)| moves(&[*v])).collect());
         let boxes = Boxes { x: &start, end: None, margin: Self::margin(dhat) };
-        let tree = |ids: &[u32], of: &dyn Fn(u32) -> Aabb| {
-            let leaves: Vec<Aabb> = ids.iter().map(|&i| of(i)).collect();
-            (!leaves.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves))
-        };
         let rigid_triangle_tree = tree(&rigid_triangles, &|i| boxes.of(&surfaces.triangles[i as usize].0));
         let rigid_edge_tree = tree(&rigid_edges, &|i| boxes.of(&surfaces.edges[i as usize].0));
         let rigid_vertex_tree = tree(&rigid_vertices, &|i| boxes.of(&[surfaces.vertices[i as usize].0]));
@@ -409,10 +401,6 @@ impl Contact {
             if !self.close_at_start(ga, gb, &pair) {
                 out.push(pair);
             }
-        };
-        let tree = |ids: &[u32], of: &dyn Fn(u32) -> Aabb| {
-            let leaves: Vec<Aabb> = ids.iter().map(|&i| of(i)).collect();
-            (!leaves.is_empty()).then(|| Bvh::from_leaves(BvhBuildStrategy::Binned, &leaves))
         };
         let overlap = |a: &parry3d_f64::partitioning::BvhNode, b: &parry3d_f64::partitioning::BvhNode| a.intersects(b);
         let vertex_tree = tree(&self.moving_vertices, &|i| boxes.of(&[s.vertices[i as usize].0]));
