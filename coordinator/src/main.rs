@@ -211,6 +211,10 @@ enum Bench {
         repeats: u64,
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
         threads: u64,
+        /// The external force on the vagina-uterus (N), `FX,FY,FZ`; the scene's own by default.
+        /// Solves that crawl show up at some directions and not at others.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        force: Option<Vec<f64>>,
     },
     /// Explicit and implicit integration over Young's modulus and time step on a hollow shell:
     /// where each diverges, against the predicted critical step (CSV and SVG in DIR).
@@ -245,12 +249,17 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Bench(Bench::Sim { scale, repeats, threads }) => {
+        Command::Bench(Bench::Sim { scale, repeats, threads, force }) => {
             logging("warn");
             if let Some(s) = scale.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
                 anyhow::bail!("--scale: every multiple must be positive, got {s}");
             }
-            let rows = bench::sim::run(&scale, repeats as usize, threads as usize)?;
+            let force = match force.as_deref() {
+                None => None,
+                Some([x, y, z]) if [x, y, z].iter().all(|c| c.is_finite()) => Some([*x, *y, *z]),
+                Some(f) => anyhow::bail!("--force: three finite components in N (FX,FY,FZ), got {f:?}"),
+            };
+            let rows = bench::sim::run(&scale, repeats as usize, threads as usize, force)?;
             print!("{}", bench::sim::table(&rows));
             println!("{}", serde_json::json!({ "bench": "sim", "threads": threads, "rows": rows }));
             Ok(())

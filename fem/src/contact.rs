@@ -241,6 +241,9 @@ pub struct Contact {
     rigid_triangle_tree: Option<Bvh>,
     rigid_edge_tree: Option<Bvh>,
     rigid_vertex_tree: Option<Bvh>,
+    /// Same-group pairs close at the start (see `close_at_start`), sorted: point-triangle as
+    /// `[p, t0, t1, t2]`, edge-edge as `[e0, e1, f0, f1]`.
+    neighbours: (Vec<[u32; 4]>, Vec<[u32; 4]>),
 }
 
 /// A tree over the boxes of the primitives `ids` (none for none).
@@ -306,7 +309,7 @@ impl Contact {
         let rigid_triangle_tree = tree(&rigid_triangles, &|i| boxes.of(&surfaces.triangles[i as usize].0));
         let rigid_edge_tree = tree(&rigid_edges, &|i| boxes.of(&surfaces.edges[i as usize].0));
         let rigid_vertex_tree = tree(&rigid_vertices, &|i| boxes.of(&[surfaces.vertices[i as usize].0]));
-        Contact {
+        let mut contact = Contact {
             surfaces,
             dhat,
             kappa,
@@ -322,7 +325,31 @@ impl Contact {
             rigid_triangle_tree,
             rigid_edge_tree,
             rigid_vertex_tree,
+            neighbours: (Vec::new(), Vec::new()),
+        };
+        contact.neighbours = contact.find_neighbours();
+        contact
+    }
+
+    /// The same-group pairs closer than 1.5 contact distances at the start, found once: the
+    /// broad phase meets them again at every step (neighbours on a fine surface mesh), and
+    /// measuring their rest distance each time cost a tenth of the contact work.
+    fn find_neighbours(&self) -> (Vec<[u32; 4]>, Vec<[u32; 4]>) {
+        let start = At::rest(&self.start);
+        // Boxes grown by 0.75 d^ overlap whenever their primitives are within 1.5 d^.
+        let boxes = Boxes { x: &self.start, end: None, margin: 0.75 * self.dhat * (1.0 + 1e-9) };
+        let (mut point_triangle, mut edge_edge) = (Vec::new(), Vec::new());
+        for (pair, ga, gb) in self.pairs_unfiltered(&boxes) {
+            if ga == gb && self.build(&pair, &start).distance_at(&start).0 < 1.5 * self.dhat {
+                match pair {
+                    Pair::PointTriangle { p, t, .. } => point_triangle.push([p, t[0], t[1], t[2]]),
+                    Pair::EdgeEdge { e, f } => edge_edge.push([e[0], e[1], f[0], f[1]]),
+                }
+            }
         }
+        point_triangle.sort_unstable();
+        edge_edge.sort_unstable();
+        (point_triangle, edge_edge)
     }
 
     /// Two boxes each grown by half the contact distance overlap whenever their primitives
@@ -380,8 +407,11 @@ impl Contact {
     /// Same-group pairs closer than 1.5 contact distances at the start are neighbours on the
     /// surface, not contacts: a margin, so that a small strain does not make them touch.
     fn close_at_start(&self, ga: u32, gb: u32, pair: &Pair) -> bool {
-        let start = At::rest(&self.start);
-        ga == gb && self.build(pair, &start).distance_at(&start).0 < 1.5 * self.dhat
+        ga == gb
+            && match *pair {
+                Pair::PointTriangle { p, t, .. } => self.neighbours.0.binary_search(&[p, t[0], t[1], t[2]]).is_ok(),
+                Pair::EdgeEdge { e, f } => self.neighbours.1.binary_search(&[e[0], e[1], f[0], f[1]]).is_ok(),
+            }
     }
 
     fn build(&self, pair: &Pair, at: &At) -> Constraint {
@@ -395,13 +425,16 @@ impl Contact {
     /// vertices, triangles and edges traversed against each other. Rigid primitives never
     /// move: their trees are built once, and rigid-rigid pairs are never looked at.
     fn pairs(&self, boxes: &Boxes) -> Vec<Pair> {
+        let mut pairs = self.pairs_unfiltered(boxes);
+        pairs.retain(|(pair, ga, gb)| !self.close_at_start(*ga, *gb, pair));
+        pairs.into_iter().map(|(pair, _, _)| pair).collect()
+    }
+
+    /// `pairs` with the primitives' groups, neighbours included.
+    fn pairs_unfiltered(&self, boxes: &Boxes) -> Vec<(Pair, u32, u32)> {
         let s = &self.surfaces;
         let mut out = Vec::new();
-        let mut keep = |pair: Pair, ga: u32, gb: u32| {
-            if !self.close_at_start(ga, gb, &pair) {
-                out.push(pair);
-            }
-        };
+        let mut keep = |pair: Pair, ga: u32, gb: u32| out.push((pair, ga, gb));
         let overlap = |a: &parry3d_f64::partitioning::BvhNode, b: &parry3d_f64::partitioning::BvhNode| a.intersects(b);
         let vertex_tree = tree(&self.moving_vertices, &|i| boxes.of(&[s.vertices[i as usize].0]));
         let triangle_tree = tree(&self.moving_triangles, &|i| boxes.of(&s.triangles[i as usize].0));

@@ -118,17 +118,17 @@ impl SigmaDerivatives {
     pub fn hessian_f(&self, svd: &Svd3, project: bool) -> Matrix9 {
         let mut h = Matrix9::zeros();
         let clamp = |l: f64| if project { l.max(0.0) } else { l };
-        // The scaling block acts on `d_i = vec(u_i v_i^T)`. Unless it must be clipped, it
-        // enters as it is, `sum_ij A_ij d_i d_j^T`, without an eigensolve.
-        let clip = project && self.hessian.cholesky().is_none();
-        if !clip {
-            let d: [Vector9; 3] = [0, 1, 2].map(|i| {
-                let q = svd.u.column(i) * svd.v.column(i).transpose();
-                Vector9::from_column_slice(q.as_slice())
-            });
-            for i in 0..3 {
-                for j in 0..3 {
-                    h += self.hessian[(i, j)] * d[i] * d[j].transpose();
+        // The scaling block acts on `d_i = vec(u_i v_i^T)` as `sum_ij A_ij d_i d_j^T`, with
+        // `A` the Hessian in sigma, clipped to its PSD part when projecting.
+        let a = if project && self.hessian.cholesky().is_none() { psd_part(&self.hessian) } else { self.hessian };
+        let d: [Vector9; 3] = [0, 1, 2].map(|i| {
+            let q = svd.u.column(i) * svd.v.column(i).transpose();
+            Vector9::from_column_slice(q.as_slice())
+        });
+        for i in 0..3 {
+            for j in 0..3 {
+                if a[(i, j)] != 0.0 {
+                    h += a[(i, j)] * d[i] * d[j].transpose();
                 }
             }
         }
@@ -140,13 +140,6 @@ impl SigmaDerivatives {
             let q = Vector9::from_column_slice(q.as_slice());
             h += lambda * q * q.transpose();
         };
-        if clip {
-            let eig = SymmetricEigen::new(self.hessian);
-            for k in 0..3 {
-                let z = eig.eigenvectors.column(k);
-                add_mode(clamp(eig.eigenvalues[k]), Matrix3::from_diagonal(&z.into_owned()));
-            }
-        }
         let s = std::f64::consts::FRAC_1_SQRT_2;
         for k in 0..3 {
             let (i, j) = ((k + 1) % 3, (k + 2) % 3);
@@ -161,6 +154,16 @@ impl SigmaDerivatives {
         }
         h
     }
+}
+
+/// The PSD part `sum_k max(l_k, 0) v_k v_k^T` of a symmetric 3x3 matrix.
+fn psd_part(a: &Matrix3<f64>) -> Matrix3<f64> {
+    let eig = SymmetricEigen::new(*a);
+    let mut m = Matrix3::zeros();
+    for (l, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
+        m += v * v.transpose() * l.max(0.0);
+    }
+    m
 }
 
 #[cfg(test)]

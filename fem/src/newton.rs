@@ -16,7 +16,7 @@
 use crate::contact::Constraint;
 use crate::elastic::Curvature;
 use crate::sparse::{Factorizer, Matrix, Pattern};
-use crate::system::{Inertia, Load, System};
+use crate::system::{Evaluation, Inertia, Load, System};
 use nalgebra::Vector3;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -107,6 +107,8 @@ pub struct Workspace {
     pattern: Option<Arc<Pattern>>,
     factorizer: Factorizer,
     pub stats: Stats,
+    /// Whether the next solve starts with the exact Hessian (left by the last one).
+    pub exact_hint: bool,
 }
 
 impl Workspace {
@@ -186,7 +188,7 @@ pub fn minimize(
 ) -> End {
     let n = system.dofs.free();
     let mut residual = f64::INFINITY;
-    let mut exact = false;
+    let mut exact = ws.exact_hint;
     let mut previous_residual = f64::INFINITY;
     // After the exact Hessian proved indefinite, wait before trying it again, twice as long
     // after each failure (up to 16 iterations): a solve crawling far from equilibrium would
@@ -215,7 +217,7 @@ pub fn minimize(
         }
         residual = relative_residual(system, &eval.gradient, eval.force_scale);
         let volumes_need_penalty = load.volumes.iter().any(|v| v.rho == 0.0);
-        if residual <= options.tolerance && !volumes_need_penalty {
+        if residual <= tolerance(options.tolerance, load, &eval) && !volumes_need_penalty {
             return End::Converged { residual };
         }
         if residual <= 0.5 * best_residual {
@@ -331,15 +333,24 @@ pub fn minimize(
         // A step longer than a tenth of the scene is a guess, not a Newton step.
         let cap = 0.1 * system.size;
         let mut alpha = if longest > cap { cap / longest } else { 1.0 };
+        // Crawling on the projected Hessian (the last whole step did not halve the residual):
+        // the projection overstates the curvature along a slide over a curved obstacle, where
+        // the best step is often 2-4 times Newton's. The broad phase and CCD then cover the
+        // path to 4 steps, and a whole step is doubled while the energy keeps falling. Of 8
+        // load directions on the study-size scene, 5 converged with this and 2 without.
+        let crawling = used == Curvature::Projected && residual > 0.5 * previous_residual;
+        let reach = if crawling { 4.0 * alpha } else { alpha };
         let t3 = Instant::now();
-        let scaled: Vec<V> = dx.iter().map(|d| d * alpha).collect();
-        let candidates = system.contact.candidates(x, Some(&scaled));
-        alpha *= system.contact.max_step_among(&candidates, x, &scaled);
+        let path: Vec<V> = dx.iter().map(|d| d * reach).collect();
+        let candidates = system.contact.candidates(x, Some(&path));
+        let reachable = reach * system.contact.max_step_among(&candidates, x, &path);
+        alpha = alpha.min(reachable);
         let bounded = alpha;
         ws.stats.contact += t3.elapsed();
         let t4 = Instant::now();
         let e0 = eval.energy;
         let mut accepted = false;
+        let mut accepted_energy = e0;
         let mut trial = x.clone();
         for _ in 0..60 {
             for a in 0..system.node_count {
@@ -350,6 +361,7 @@ pub fn minimize(
             ws.stats.energy_evaluations += 1;
             if e.is_finite() && e <= e0 + 1e-4 * alpha * slope {
                 accepted = true;
+                accepted_energy = e;
                 pairs_at_x = Some(trial_pairs);
                 break;
             }
@@ -365,6 +377,24 @@ pub fn minimize(
             }
             alpha *= 0.5;
         }
+        if accepted && alpha == 1.0 && crawling {
+            let mut scale = 1.0;
+            while 2.0 * scale <= reachable {
+                let next = 2.0 * scale;
+                let longer: Vec<V> = x.iter().zip(&dx).map(|(a, d)| a + d * next).collect();
+                let pairs = system.contact.constraints_among(&candidates, &longer);
+                let e = system.energy_with(&longer, &pairs, load, inertia);
+                ws.stats.energy_evaluations += 1;
+                if !(e < accepted_energy) {
+                    break;
+                }
+                accepted_energy = e;
+                scale = next;
+                trial = longer;
+                pairs_at_x = Some(pairs);
+            }
+            alpha = scale;
+        }
         ws.stats.line_search += t4.elapsed();
         tracing::debug!(
             iteration = ws.stats.iterations,
@@ -376,17 +406,19 @@ pub fn minimize(
             shift,
             ccd = bounded,
             alpha,
+            step = longest * alpha,
             energy = e0,
             "newton step"
         );
         // Exact while its steps are taken whole; from projected once a whole step has
         // stopped halving the residual (linear convergence setting in).
-        let full = accepted && alpha == 1.0;
+        let full = accepted && alpha >= 1.0;
         if used == Curvature::Exact {
             exact_backoff = 1;
         }
         exact_wait = exact_wait.saturating_sub(1);
         exact = full && exact_wait == 0 && (used == Curvature::Exact || residual > 0.5 * previous_residual);
+        ws.exact_hint = exact;
         previous_residual = residual;
         if !accepted {
             return if residual <= 10.0 * options.tolerance {
@@ -398,6 +430,22 @@ pub fn minimize(
         std::mem::swap(x, &mut trial);
     }
     End::MaxIterations { residual }
+}
+
+/// The residual to stop at: `tolerance`, or while a lumen misses its volume, a tenth of the
+/// force residual that its next multiplier update `lambda -= rho (V - V*)` will cause
+/// (an inexact augmented Lagrangian: solving tighter is undone by that update), but no more
+/// than 1e-3: the rounds judge feasibility from these states, so they must be near equilibria.
+fn tolerance(tolerance: f64, load: &Load, eval: &Evaluation) -> f64 {
+    let mut disturbance: f64 = 0.0;
+    for ((vl, v), gv) in load.volumes.iter().zip(&eval.volumes).zip(&eval.volume_gradients) {
+        let error = v - vl.target;
+        if error.abs() > vl.allowed {
+            let largest = gv.iter().map(|g| g.amax()).fold(0.0, f64::max);
+            disturbance = disturbance.max(vl.rho * error.abs() * largest);
+        }
+    }
+    tolerance.max((0.1 * disturbance / eval.force_scale.max(1e-300)).min(1e-3))
 }
 
 /// `(H + U R U^T)^-1 b` from `y = H^-1 b` and `H^-1 U`, in place; `R = diag(rho)`.

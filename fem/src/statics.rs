@@ -98,10 +98,11 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
         let s = (done + step).min(1.0);
         let last = s >= 1.0;
         let volumes: Vec<VolumeLoad> = (0..targets.len())
-            .map(|k| VolumeLoad {
-                target: start_volumes[k] + s * (targets[k] - start_volumes[k]),
-                lambda: lambdas[k],
-                rho: rhos[k],
+            .map(|k| {
+                let target = start_volumes[k] + s * (targets[k] - start_volumes[k]);
+                let tolerance = if last { options.volume_tolerance } else { 1e-2 };
+                let allowed = (tolerance * target.abs()).max(options.volume_floor);
+                VolumeLoad { target, lambda: lambdas[k], rho: rhos[k], allowed }
             })
             .collect();
         let mut load = Load { force_scale: s, volumes };
@@ -211,7 +212,9 @@ fn increment(
     ws: &mut Workspace,
     last: bool,
 ) -> Increment {
-    let tolerance = if last { options.volume_tolerance } else { 1e-2 };
+    // Each round starts from the last one's equilibrium, where the exact Hessian is the
+    // better guess; a new increment starts from scratch.
+    ws.exact_hint = false;
     let mut previous_error: Vec<f64> = vec![f64::INFINITY; load.volumes.len()];
     let mut stalls = 0;
     for round in 0..options.max_volume_rounds.max(1) {
@@ -219,10 +222,11 @@ fn increment(
         let End::Converged { residual } = end else {
             // Once the pressure has been raised, a solve that fails with the volume still short
             // is the wall pressed against what surrounds it: smaller increments cannot help.
-            let short = system.lumens.iter().zip(&load.volumes).any(|(l, v)| {
-                let allowed = (tolerance * v.target.abs()).max(options.volume_floor);
-                (system.lumen_volume(l, x) - v.target).abs() > allowed
-            });
+            let short = system
+                .lumens
+                .iter()
+                .zip(&load.volumes)
+                .any(|(l, v)| (system.lumen_volume(l, x) - v.target).abs() > v.allowed);
             if last && round > 0 && short && !matches!(end, End::Deadline { .. } | End::NonFinite) {
                 return Increment::Infeasible;
             }
@@ -234,8 +238,7 @@ fn increment(
             let vl = &mut load.volumes[k];
             let v = system.lumen_volume(lumen, x);
             let error = v - vl.target;
-            let allowed = (tolerance * vl.target.abs()).max(options.volume_floor);
-            if error.abs() > allowed {
+            if error.abs() > vl.allowed {
                 all_met = false;
                 if error.abs() > 0.5 * previous_error[k] {
                     stalled = true;

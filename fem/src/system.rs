@@ -8,11 +8,11 @@
 
 use crate::contact::{Constraint, Contact, Surfaces};
 use crate::elastic::{Curvature, Elastic, ElasticReport, HessianSink};
-use crate::isotropic::Matrix9;
+use crate::isotropic::{Matrix9, SigmaDerivatives, Svd3};
 use crate::mesh::enclosed_volume;
 use crate::scene::{Scene, SceneError};
 use crate::sparse::{Dofs, Pattern};
-use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 type V = Vector3<f64>;
 
@@ -31,6 +31,9 @@ pub struct VolumeLoad {
     pub target: f64,
     pub lambda: f64,
     pub rho: f64,
+    /// The volume error (mm^3) that counts as met. While a lumen misses its target by more,
+    /// Newton need only solve as accurately as the next multiplier update will disturb.
+    pub allowed: f64,
 }
 
 /// Loads of one increment: a fraction of the external forces and the volume targets.
@@ -217,11 +220,16 @@ impl System {
         -enclosed_volume(x, &lumen.triangles)
     }
 
-    /// The full load at the end of a solve.
+    /// The full load at the end of a solve, with the volumes held by the penalty alone (no
+    /// multiplier updates, so every Newton solve is a tight one).
     pub fn final_load(&self) -> Load {
         Load {
             force_scale: 1.0,
-            volumes: self.lumens.iter().map(|l| VolumeLoad { target: l.target, lambda: 0.0, rho: 0.0 }).collect(),
+            volumes: self
+                .lumens
+                .iter()
+                .map(|l| VolumeLoad { target: l.target, lambda: 0.0, rho: 0.0, allowed: f64::INFINITY })
+                .collect(),
         }
     }
 
@@ -358,7 +366,10 @@ impl System {
 
 /// `coefficient * d^2 V_t` (made PSD when projected), where
 /// `V_t = -(x_i - o) . ((x_j - o) x (x_k - o)) / 6` is a lumen triangle's share of the volume
-/// seen from the fixed point `o`: the follower-pressure stiffness.
+/// seen from the fixed point `o`: the follower-pressure stiffness. The share is `-det(F) / 6`
+/// of `F = [x_i - o, x_j - o, x_k - o]`, so its Hessian has the volume's closed-form
+/// eigensystem in the singular values of `F`; projecting it that way costs a 3x3 SVD instead
+/// of the 9x9 eigensolve that took a ninth of the study-size solve.
 fn add_volume_curvature(
     sink: &mut dyn HessianSink,
     t: &[u32; 3],
@@ -368,25 +379,23 @@ fn add_volume_curvature(
     curvature: Curvature,
 ) {
     let [i, j, k] = t.map(|n| n as usize);
-    // d^2 (x_i . x_j x x_k) / dx_i dx_j = -[x_k]x, and cyclically.
-    let mut h = Matrix9::zeros();
-    let blocks = [(0, 1, k), (1, 2, i), (2, 0, j)];
-    for (a, b, c) in blocks {
-        let m = -(x[c] - origin).cross_matrix() * (-coefficient / 6.0);
-        h.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&m);
-        h.fixed_view_mut::<3, 3>(3 * b, 3 * a).copy_from(&m.transpose());
-    }
     let p = match curvature {
-        Curvature::Exact => h,
-        Curvature::Projected => {
-            let eig = SymmetricEigen::new(h);
-            let mut p = Matrix9::zeros();
-            for (l, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
-                if *l > 0.0 {
-                    p += v * v.transpose() * *l;
-                }
+        Curvature::Exact => {
+            // d^2 (x_i . x_j x x_k) / dx_i dx_j = -[x_k]x, and cyclically.
+            let mut h = Matrix9::zeros();
+            for (a, b, c) in [(0, 1, k), (1, 2, i), (2, 0, j)] {
+                let m = -(x[c] - origin).cross_matrix() * (-coefficient / 6.0);
+                h.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&m);
+                h.fixed_view_mut::<3, 3>(3 * b, 3 * a).copy_from(&m.transpose());
             }
-            p
+            h
+        }
+        Curvature::Projected => {
+            let f = Matrix3::from_columns(&[x[i] - origin, x[j] - origin, x[k] - origin]);
+            let svd = Svd3::new(&f);
+            let mut share = SigmaDerivatives::default();
+            share.add_scaled(-coefficient / 6.0, &SigmaDerivatives::volume(&svd.sigma));
+            share.hessian_f(&svd, true)
         }
     };
     let nodes = [i, j, k];
@@ -394,6 +403,57 @@ fn add_volume_curvature(
         for b in 0..3 {
             if nodes[a] < nodes[b] || a == b {
                 sink.add(nodes[a], nodes[b], &p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::SymmetricEigen;
+
+    /// A dense 9x9 over nodes 0..3, mirrored from the upper blocks a sink receives.
+    struct Dense(Matrix9);
+
+    impl HessianSink for Dense {
+        fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
+            let mut view = self.0.fixed_view_mut::<3, 3>(3 * a, 3 * b);
+            view += m;
+            if a != b {
+                let mut view = self.0.fixed_view_mut::<3, 3>(3 * b, 3 * a);
+                view += m.transpose();
+            }
+        }
+    }
+
+    fn curvature_of(x: &[V], origin: &V, coefficient: f64, curvature: Curvature) -> Matrix9 {
+        let mut sink = Dense(Matrix9::zeros());
+        add_volume_curvature(&mut sink, &[0, 1, 2], x, origin, coefficient, curvature);
+        sink.0
+    }
+
+    #[test]
+    fn projected_volume_curvature_is_the_psd_part_of_the_exact_one() {
+        let origin = V::new(0.3, -0.2, 0.1);
+        let triangles = [
+            [V::new(1.0, 0.1, 0.0), V::new(0.0, 1.2, 0.2), V::new(0.1, 0.0, 0.9)],
+            // Nearly in the plane of the origin: one singular value close to zero.
+            [V::new(1.3, -0.2, 0.1), V::new(-0.7, 0.8, 0.1), V::new(0.3, -1.2, 0.1001)],
+            // Reversed orientation: a negative determinant.
+            [V::new(0.0, 1.2, 0.2), V::new(1.0, 0.1, 0.0), V::new(0.1, 0.0, 0.9)],
+        ];
+        for x in &triangles {
+            for coefficient in [-2.5, 0.7] {
+                let exact = curvature_of(x, &origin, coefficient, Curvature::Exact);
+                let eig = SymmetricEigen::new(exact);
+                let mut reference = Matrix9::zeros();
+                for (l, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
+                    reference += v * v.transpose() * l.max(0.0);
+                }
+                let projected = curvature_of(x, &origin, coefficient, Curvature::Projected);
+                let error = (projected - reference).norm() / reference.norm();
+                assert!(error < 1e-12, "relative error {error:e}");
             }
         }
     }

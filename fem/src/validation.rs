@@ -439,8 +439,14 @@ mod tests {
         options.max_bisections = 2;
         let sim = solve(&scene, &options).unwrap_or_else(|e| panic!("{e}"));
         let crate::status::Status::Infeasible { shortfall } = sim.status else { panic!("{}", sim.status) };
-        // The cavity (r = 7) leaves at most about (7^3 - 6^3) / 5^3 + 1 = 2 times the volume.
-        assert!(shortfall > 0.5 * start && shortfall < 2.0 * start, "shortfall {shortfall} of {start}");
+        let target = 3.0 * start;
+        // The lumen stays inside the cavity's polyhedron, itself inside the sphere of r = 7;
+        // how much less it reaches depends on how far the pressure squeezed the compressible
+        // (nu = 0.45) wall before the rounds stopped, so only these bounds are physics.
+        let cavity = 4.0 / 3.0 * std::f64::consts::PI * 7f64.powi(3);
+        assert!(shortfall > target - cavity && shortfall < target - start, "shortfall {shortfall} of {start}");
+        let reached = sim.lumen_volumes[0];
+        assert!((reached + shortfall - target).abs() < 1e-9 * target, "{reached} + {shortfall} vs {target}");
     }
 
     #[test]

@@ -10,6 +10,8 @@ use serde::Serialize;
 #[derive(Debug, Serialize)]
 pub struct Row {
     pub scale: f64,
+    /// The vagina-uterus's external force (N).
+    pub force: [f64; 3],
     pub nodes: usize,
     pub tets: usize,
     pub rigid_triangles: usize,
@@ -31,10 +33,13 @@ pub struct Row {
     pub runs: Vec<f64>,
 }
 
-pub fn run(scales: &[f64], repeats: usize, threads: usize) -> Result<Vec<Row>> {
+pub fn run(scales: &[f64], repeats: usize, threads: usize, force: Option<[f64; 3]>) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
     for &scale in scales {
-        let scene = study_scene(scale);
+        let mut scene = study_scene(scale);
+        if let Some(f) = force {
+            scene.bodies[0].force = f.into();
+        }
         let system = System::new(&scene)?;
         let mut runs = Vec::new();
         for _ in 0..repeats.max(1) {
@@ -46,6 +51,7 @@ pub fn run(scales: &[f64], repeats: usize, threads: usize) -> Result<Vec<Row>> {
         let median = &runs[order[order.len() / 2]];
         rows.push(Row {
             scale,
+            force: scene.bodies[0].force.into(),
             nodes: scene.bodies.iter().map(|b| b.mesh.nodes.len()).sum(),
             tets: scene.bodies.iter().map(|b| b.mesh.tets.len()).sum(),
             rigid_triangles: scene.rigid.iter().map(|r| r.triangles.len()).sum(),
