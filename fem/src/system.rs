@@ -369,7 +369,7 @@ impl System {
 /// seen from the fixed point `o`: the follower-pressure stiffness. The share is `-det(F) / 6`
 /// of `F = [x_i - o, x_j - o, x_k - o]`, so its Hessian has the volume's closed-form
 /// eigensystem in the singular values of `F`; projecting it that way costs a 3x3 SVD instead
-/// of the 9x9 eigensolve that took a ninth of the study-size solve.
+/// of a 9x9 eigensolve per lumen triangle and iteration.
 fn add_volume_curvature(
     sink: &mut dyn HessianSink,
     t: &[u32; 3],
