@@ -107,7 +107,9 @@ pub struct Workspace {
     pattern: Option<Arc<Pattern>>,
     factorizer: Factorizer,
     pub stats: Stats,
-    /// Whether the next solve starts with the exact Hessian (left by the last one).
+    /// Whether the next solve starts with the exact Hessian, as the last one ended: the next
+    /// volume round, or the next implicit Euler step, starts near that solve's equilibrium.
+    /// The static solver clears it at each new load increment.
     pub exact_hint: bool,
 }
 
