@@ -340,7 +340,8 @@ pub fn minimize(
         // the best step is often 2-4 times Newton's. The broad phase and CCD then cover the
         // path to 4 steps, and a whole step is doubled while the energy keeps falling. Of 8
         // load directions on the study-size scene, 5 converged with this and 2 without.
-        let crawling = used == Curvature::Projected && residual > 0.5 * previous_residual;
+        let slow = residual > 0.5 * previous_residual;
+        let crawling = used == Curvature::Projected && slow;
         let reach = if crawling { 4.0 * alpha } else { alpha };
         let t3 = Instant::now();
         let path: Vec<V> = dx.iter().map(|d| d * reach).collect();
@@ -419,7 +420,7 @@ pub fn minimize(
             exact_backoff = 1;
         }
         exact_wait = exact_wait.saturating_sub(1);
-        exact = full && exact_wait == 0 && (used == Curvature::Exact || residual > 0.5 * previous_residual);
+        exact = full && exact_wait == 0 && (used == Curvature::Exact || slow);
         ws.exact_hint = exact;
         previous_residual = residual;
         if !accepted {
