@@ -227,6 +227,12 @@ enum Bench {
     },
     /// The FEM validation problems (sphere, cantilever, contact) as tables.
     Validate,
+    /// One evaluation's objectives: both organs voxelised on the full planning grid and
+    /// scored by Dice, median wall time; ends with one JSON line.
+    Dice {
+        #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
+        repeats: u64,
+    },
 }
 
 /// `brachyfit_fem::generate::Applicator` on the command line.
@@ -305,6 +311,21 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{m}: {} of {} runs failed", failed(m), total(m));
             }
             println!("{}", serde_json::json!({ "bench": "stability", "predictions": predictions, "out": out }));
+            Ok(())
+        }
+        Command::Bench(Bench::Dice { repeats }) => {
+            let f = bench::dice::run(repeats as usize)?;
+            println!(
+                "grid {:?}, {} + {} triangles: median {:.2} ms per evaluation (both organs), targets prepared once in {:.1} ms; Dice {:.4}, {:.4}",
+                f.grid,
+                f.triangles[0],
+                f.triangles[1],
+                1e3 * f.median_seconds,
+                1e3 * f.target_seconds,
+                f.dice[0],
+                f.dice[1]
+            );
+            println!("{}", serde_json::json!({ "bench": "dice", "figures": f }));
             Ok(())
         }
         Command::Bench(Bench::Validate) => {

@@ -1,6 +1,7 @@
 //! Benchmarks: commands that print measured figures (never timed tests).
 
 pub mod coordinator;
+pub mod dice;
 pub mod optimizer;
 pub mod sim;
 pub mod stability;

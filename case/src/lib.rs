@@ -1,0 +1,11 @@
+//! Patient cases: the label maps of a diagnostic and a planning scan, the applicator, the
+//! transform between the scans; turned once into a simulation scene, and the metrics that
+//! score a simulated placement against the planning contours.
+//!
+//! Knows images, grids and surfaces; uses the FEM engine's meshes; knows nothing of the
+//! optimiser, gRPC or the database.
+
+pub mod dice;
+pub mod grid;
+pub mod nifti;
+pub mod voxelize;
