@@ -5,7 +5,15 @@
 //! Knows images, grids and surfaces; uses the FEM engine's meshes; knows nothing of the
 //! optimiser, gRPC or the database.
 
+pub mod decimate;
 pub mod dice;
+pub mod distance;
+pub mod gmsh;
 pub mod grid;
+pub mod isosurface;
+pub mod meshing;
 pub mod nifti;
+pub mod quality;
+pub mod surface;
 pub mod voxelize;
+pub mod vtu;

@@ -32,6 +32,18 @@ impl Runs {
         self.runs.iter().map(|r| (r.i1 - r.i0) as usize).sum()
     }
 
+    /// The enclosed voxels labelled `label` on `grid` (the grid the runs were made on), for
+    /// export as a NIfTI mask.
+    pub fn labels(&self, grid: &crate::grid::Grid, label: u16) -> crate::grid::LabelMap {
+        let mut m = crate::grid::LabelMap::new(grid.clone());
+        for (l, inside) in m.labels.iter_mut().zip(self.mask()) {
+            if inside {
+                *l = label;
+            }
+        }
+        m
+    }
+
     /// The enclosed voxels as a flat mask (`i` fastest).
     pub fn mask(&self) -> Vec<bool> {
         let [nx, ny, nz] = self.dims;

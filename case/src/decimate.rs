@@ -1,0 +1,375 @@
+//! Quadric edge-collapse decimation (Garland and Heckbert), as MeshLab's filter the study
+//! used: a label's surface comes out of `isosurface` with tens of thousands of triangles,
+//! and the simulation wants the study's resolution (~1,350 vertices for the vagina-uterus).
+//!
+//! A collapse is refused when it would make the surface non-manifold (the link condition),
+//! turn a triangle over, or create a sliver worse than the ones it replaces, so the output
+//! stays a closed manifold surface fit for meshing.
+
+use crate::surface::TriSurface;
+use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashSet};
+
+/// Collapses edges, cheapest first, until at most `target` vertices remain or no collapse
+/// is allowed.
+pub fn decimate(surface: &TriSurface, target: usize) -> TriSurface {
+    let mut m = Work::new(surface);
+    let mut heap = BinaryHeap::new();
+    for (a, around) in m.faces_of.iter().enumerate() {
+        for &f in around {
+            for &b in &m.faces[f as usize] {
+                if (b as usize) > a {
+                    m.push(&mut heap, a as u32, b);
+                }
+            }
+        }
+    }
+    let mut alive = surface.vertices.len();
+    while alive > target.max(4) {
+        let Some(c) = heap.pop() else { break };
+        if m.stamp[c.a as usize] != c.stamp_a || m.stamp[c.b as usize] != c.stamp_b || !m.alive[c.b as usize] {
+            continue;
+        }
+        if m.collapse(c.a, c.b, c.position) {
+            alive -= 1;
+            // Every edge of the new one-ring may have become (in)valid: the stamps made the
+            // old entries stale, so all are queued again.
+            let mut ring = m.neighbours(c.a);
+            ring.push(c.a);
+            for &v in &ring {
+                for u in m.neighbours(v) {
+                    if v == c.a || u != c.a {
+                        m.push(&mut heap, v.min(u), v.max(u));
+                    }
+                }
+            }
+        }
+    }
+    m.finish()
+}
+
+/// Improves the triangles' shapes without moving the surface: edge flips towards the
+/// Delaunay criterion where the two triangles are nearly coplanar, and tangential
+/// relaxation (each vertex towards its neighbours' centroid, within its tangent plane).
+/// Decimation leaves slivers that Gmsh would otherwise turn into flat tetrahedra.
+pub fn improve(surface: &mut TriSurface, rounds: usize) {
+    for _ in 0..rounds {
+        flip_edges(surface);
+        relax(surface);
+    }
+    flip_edges(surface);
+}
+
+fn flip_edges(s: &mut TriSurface) {
+    use std::collections::HashMap;
+    let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+    for (f, t) in s.triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            edges.entry((a.min(b), a.max(b))).or_default().push(f);
+        }
+    }
+    let mut keys: Vec<(u32, u32)> = edges.keys().copied().collect();
+    keys.sort_unstable();
+    let mut valence = vec![0usize; s.vertices.len()];
+    for &(a, b) in &keys {
+        valence[a as usize] += 1;
+        valence[b as usize] += 1;
+    }
+    let mut touched = vec![false; s.triangles.len()];
+    for (a, b) in keys {
+        let fs = &edges[&(a, b)];
+        if fs.len() != 2 || touched[fs[0]] || touched[fs[1]] {
+            continue;
+        }
+        let (f1, f2) = (fs[0], fs[1]);
+        let opposite = |f: usize| s.triangles[f].into_iter().find(|&v| v != a && v != b).unwrap_or(a);
+        let (c, d) = (opposite(f1), opposite(f2));
+        if c == d || edges.contains_key(&(c.min(d), c.max(d))) || valence[a as usize] <= 3 || valence[b as usize] <= 3 {
+            continue;
+        }
+        let p = |v: u32| s.vertices[v as usize];
+        let (n1, n2) = (normal(p(a), p(b), p(c)), normal(p(b), p(a), p(d)));
+        // Only nearly coplanar pairs (within ~15 degrees), so the shape does not change.
+        if n1.dot(&n2) < 0.966 * n1.norm() * n2.norm() {
+            continue;
+        }
+        let angle = |at: u32, x: u32, y: u32| (p(x) - p(at)).angle(&(p(y) - p(at)));
+        // Delaunay: flip when the angles opposite the edge sum past 180 degrees.
+        if angle(c, a, b) + angle(d, a, b) <= std::f64::consts::PI + 1e-9 {
+            continue;
+        }
+        // Orient the new pair like the old: f1 runs a -> b, so the quad is a, d, b, c.
+        let forward =
+            s.triangles[f1].windows(2).any(|w| w == [a, b]) || s.triangles[f1][2] == a && s.triangles[f1][0] == b;
+        let (a, b) = if forward { (a, b) } else { (b, a) };
+        let (new1, new2) = ([a, d, c], [d, b, c]);
+        if normal(p(a), p(d), p(c)).dot(&n1) <= 0.0 || normal(p(d), p(b), p(c)).dot(&n1) <= 0.0 {
+            continue;
+        }
+        s.triangles[f1] = new1;
+        s.triangles[f2] = new2;
+        touched[f1] = true;
+        touched[f2] = true;
+        valence[a as usize] -= 1;
+        valence[b as usize] -= 1;
+        valence[c as usize] += 1;
+        valence[d as usize] += 1;
+    }
+}
+
+fn relax(s: &mut TriSurface) {
+    let neighbours = s.neighbours();
+    let mut normals = vec![Vector3::zeros(); s.vertices.len()];
+    for t in &s.triangles {
+        let n = normal(s.vertices[t[0] as usize], s.vertices[t[1] as usize], s.vertices[t[2] as usize]);
+        for &v in t {
+            normals[v as usize] += n;
+        }
+    }
+    let moved: Vec<Vector3<f64>> = (0..s.vertices.len())
+        .map(|v| {
+            let x = s.vertices[v];
+            let (nb, n) = (&neighbours[v], normals[v].try_normalize(0.0));
+            let Some(n) = n.filter(|_| !nb.is_empty()) else { return x };
+            let centroid = nb.iter().map(|&u| s.vertices[u as usize]).sum::<Vector3<f64>>() / nb.len() as f64;
+            let d = centroid - x;
+            x + 0.5 * (d - n * n.dot(&d))
+        })
+        .collect();
+    s.vertices = moved;
+}
+
+struct Collapse {
+    cost: f64,
+    a: u32,
+    b: u32,
+    position: Vector3<f64>,
+    stamp_a: u32,
+    stamp_b: u32,
+}
+
+impl PartialEq for Collapse {
+    fn eq(&self, o: &Self) -> bool {
+        self.cmp(o) == Ordering::Equal
+    }
+}
+impl Eq for Collapse {}
+impl PartialOrd for Collapse {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Collapse {
+    // BinaryHeap pops the largest: the cheapest collapse must compare largest. Ties go to
+    // the lower vertex numbers, so the order is deterministic.
+    fn cmp(&self, o: &Self) -> Ordering {
+        o.cost.total_cmp(&self.cost).then(o.a.cmp(&self.a)).then(o.b.cmp(&self.b))
+    }
+}
+
+struct Work {
+    vertices: Vec<Vector3<f64>>,
+    faces: Vec<[u32; 3]>,
+    face_alive: Vec<bool>,
+    faces_of: Vec<Vec<u32>>,
+    quadric: Vec<Matrix4<f64>>,
+    alive: Vec<bool>,
+    /// Bumped whenever a vertex's neighbourhood changes: older heap entries are stale.
+    stamp: Vec<u32>,
+}
+
+fn normal(a: Vector3<f64>, b: Vector3<f64>, c: Vector3<f64>) -> Vector3<f64> {
+    (b - a).cross(&(c - a))
+}
+
+/// `4 sqrt(3) area / sum of squared edges`: 1 for an equilateral triangle, 0 for a sliver.
+fn quality(a: Vector3<f64>, b: Vector3<f64>, c: Vector3<f64>) -> f64 {
+    let l = (b - a).norm_squared() + (c - b).norm_squared() + (a - c).norm_squared();
+    if l == 0.0 { 0.0 } else { 2.0 * 3f64.sqrt() * normal(a, b, c).norm() / l }
+}
+
+impl Work {
+    fn new(s: &TriSurface) -> Work {
+        let n = s.vertices.len();
+        let mut faces_of = vec![Vec::new(); n];
+        let mut quadric = vec![Matrix4::zeros(); n];
+        for (f, t) in s.triangles.iter().enumerate() {
+            let [a, b, c] = t.map(|v| s.vertices[v as usize]);
+            let nrm = normal(a, b, c);
+            let area2 = nrm.norm();
+            if area2 > 0.0 {
+                let u = nrm / area2;
+                let plane = Vector4::new(u.x, u.y, u.z, -u.dot(&a));
+                // Area-weighted, so that a flat region of many small triangles costs what
+                // one large one does.
+                let q = plane * plane.transpose() * (0.5 * area2);
+                for &v in t {
+                    quadric[v as usize] += q;
+                }
+            }
+            for &v in t {
+                faces_of[v as usize].push(f as u32);
+            }
+        }
+        Work {
+            vertices: s.vertices.clone(),
+            faces: s.triangles.clone(),
+            face_alive: vec![true; s.triangles.len()],
+            faces_of,
+            quadric,
+            alive: vec![true; n],
+            stamp: vec![0; n],
+        }
+    }
+
+    fn neighbours(&self, a: u32) -> Vec<u32> {
+        let mut n: Vec<u32> =
+            self.faces_of[a as usize].iter().flat_map(|&f| self.faces[f as usize]).filter(|&v| v != a).collect();
+        n.sort_unstable();
+        n.dedup();
+        n
+    }
+
+    fn push(&self, heap: &mut BinaryHeap<Collapse>, a: u32, b: u32) {
+        let q = self.quadric[a as usize] + self.quadric[b as usize];
+        let cost = |p: &Vector3<f64>| {
+            let h = p.push(1.0);
+            (h.transpose() * q * h)[0].max(0.0)
+        };
+        let (pa, pb) = (self.vertices[a as usize], self.vertices[b as usize]);
+        let mut candidates = vec![pa, pb, 0.5 * (pa + pb)];
+        // The quadric's minimiser, when it is well defined and near the edge.
+        let m: Matrix3<f64> = q.fixed_view::<3, 3>(0, 0).into_owned();
+        if let Some(inv) = m.try_inverse() {
+            let p = -inv * q.fixed_view::<3, 1>(0, 3);
+            if (p - 0.5 * (pa + pb)).norm() <= (pa - pb).norm() {
+                candidates.push(p);
+            }
+        }
+        let position = candidates.into_iter().min_by(|x, y| cost(x).total_cmp(&cost(y))).unwrap_or(pa);
+        heap.push(Collapse {
+            cost: cost(&position),
+            a,
+            b,
+            position,
+            stamp_a: self.stamp[a as usize],
+            stamp_b: self.stamp[b as usize],
+        });
+    }
+
+    /// Merges `b` into `a` at `p` if that keeps the surface manifold, unfolded and free of
+    /// new slivers.
+    fn collapse(&mut self, a: u32, b: u32, p: Vector3<f64>) -> bool {
+        let (na, nb) = (self.neighbours(a), self.neighbours(b));
+        let shared: HashSet<u32> = na.iter().copied().filter(|v| nb.binary_search(v).is_ok()).collect();
+        // Link condition on a closed surface: the edge's two opposite vertices only.
+        let edge_faces: Vec<u32> =
+            self.faces_of[a as usize].iter().copied().filter(|&f| self.faces[f as usize].contains(&b)).collect();
+        if shared.len() != 2 || edge_faces.len() != 2 {
+            return false;
+        }
+        let mut worst_before = f64::INFINITY;
+        let mut worst_after = f64::INFINITY;
+        for &v in &[a, b] {
+            for &f in &self.faces_of[v as usize] {
+                let t = self.faces[f as usize];
+                if t.contains(&a) && t.contains(&b) {
+                    continue;
+                }
+                let [x, y, z] = t.map(|u| self.vertices[u as usize]);
+                let moved = t.map(|u| if u == a || u == b { p } else { self.vertices[u as usize] });
+                let (before, after) = (normal(x, y, z), normal(moved[0], moved[1], moved[2]));
+                // No triangle may turn by more than ~60 degrees (or over).
+                if before.dot(&after) <= 0.5 * before.norm() * after.norm() {
+                    return false;
+                }
+                worst_before = worst_before.min(quality(x, y, z));
+                worst_after = worst_after.min(quality(moved[0], moved[1], moved[2]));
+            }
+        }
+        if worst_after < 0.2 && worst_after < worst_before {
+            return false;
+        }
+        for f in edge_faces {
+            self.face_alive[f as usize] = false;
+            for v in self.faces[f as usize] {
+                self.faces_of[v as usize].retain(|&g| g != f);
+            }
+        }
+        let moved = std::mem::take(&mut self.faces_of[b as usize]);
+        for &f in &moved {
+            for v in self.faces[f as usize].iter_mut() {
+                if *v == b {
+                    *v = a;
+                }
+            }
+        }
+        self.faces_of[a as usize].extend(moved);
+        self.vertices[a as usize] = p;
+        self.quadric[a as usize] = self.quadric[a as usize] + self.quadric[b as usize];
+        self.alive[b as usize] = false;
+        for v in na.into_iter().chain(nb) {
+            self.stamp[v as usize] += 1;
+        }
+        self.stamp[a as usize] += 1;
+        true
+    }
+
+    fn finish(self) -> TriSurface {
+        let mut map = vec![u32::MAX; self.vertices.len()];
+        let mut out = TriSurface::default();
+        for (v, &alive) in self.alive.iter().enumerate() {
+            if alive && !self.faces_of[v].is_empty() {
+                map[v] = out.vertices.len() as u32;
+                out.vertices.push(self.vertices[v]);
+            }
+        }
+        for (f, t) in self.faces.iter().enumerate() {
+            if self.face_alive[f] {
+                out.triangles.push(t.map(|v| map[v as usize]));
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Grid;
+    use crate::isosurface::{IsoOptions, extract, tests::labels_of};
+    use crate::voxelize::tests::{sphere, torus};
+
+    #[test]
+    fn decimated_surfaces_stay_closed_manifold_and_keep_their_volume() {
+        let grid = Grid::axis_aligned([70, 70, 70], [0.7, 0.7, 0.7], Vector3::new(-24.0, -24.0, -24.0));
+        for (name, shape) in [
+            ("sphere", sphere(Vector3::new(0.3, -0.2, 0.4), 17.0, 24)),
+            ("torus", torus(Vector3::new(0.0, 0.0, 0.5), 13.0, 6.0, 64, 24)),
+        ] {
+            let dense = extract(&labels_of(&grid, &[shape]), &[1], &IsoOptions::default()).unwrap().remove(0);
+            let mut coarse = decimate(&dense, 500);
+            improve(&mut coarse, 5);
+            coarse.check_outward().unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert!(coarse.vertices.len() <= 500 && coarse.vertices.len() > 450, "{name}: {}", coarse.vertices.len());
+            let change = coarse.volume() / dense.volume() - 1.0;
+            assert!(change.abs() < 0.01, "{name}: volume changed by {change}");
+            let worst = coarse
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|v| coarse.vertices[v as usize]);
+                    quality(a, b, c)
+                })
+                .fold(f64::INFINITY, f64::min);
+            eprintln!(
+                "{name}: {} -> {} vertices, volume {change:+.4}, worst quality {worst:.3}",
+                dense.vertices.len(),
+                coarse.vertices.len()
+            );
+            assert!(worst > 0.2, "{name}: worst triangle quality {worst}");
+        }
+    }
+}

@@ -1,0 +1,144 @@
+//! A label to a simulation-ready tetrahedral mesh: its boundary surfaces extracted
+//! (`isosurface`), decimated to the wanted resolution (`decimate`), filled by Gmsh
+//! (`gmsh`), and the result checked (`quality`).
+
+use crate::decimate::{decimate, improve};
+use crate::gmsh::{GmshError, GmshOptions, mesh_solid};
+use crate::grid::LabelMap;
+use crate::isosurface::{IsoError, IsoOptions, extract};
+use crate::quality::{Quality, report};
+use crate::surface::TriSurface;
+use brachyfit_fem::mesh::TetMesh;
+
+#[derive(Clone, Debug)]
+pub struct MeshOptions {
+    pub iso: IsoOptions,
+    /// Vertices of the outer surface after decimation; lumens get the same density.
+    pub vertices: usize,
+    /// Boundary components enclosing less than this (mm^3) are stray voxels, dropped.
+    pub min_component: f64,
+    pub gmsh: GmshOptions,
+}
+
+impl Default for MeshOptions {
+    fn default() -> Self {
+        MeshOptions { iso: IsoOptions::default(), vertices: 700, min_component: 50.0, gmsh: GmshOptions::default() }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum MeshingError {
+    #[error(transparent)]
+    Iso(#[from] IsoError),
+    #[error(transparent)]
+    Gmsh(#[from] GmshError),
+    #[error("{what}: {problem}")]
+    Bad { what: String, problem: String },
+}
+
+pub struct Meshed {
+    pub mesh: TetMesh,
+    pub quality: Quality,
+    /// The decimated boundary the mesh was filled from: the outer wall, then lumens.
+    pub boundary: Vec<TriSurface>,
+    /// Stray components dropped, and the volume they held (mm^3).
+    pub dropped: (usize, f64),
+}
+
+/// Meshes the region of `labels` in `map` (with whatever cavities it holds). `what` names
+/// the organ in errors.
+pub fn mesh_label(map: &LabelMap, labels: &[u16], what: &str, options: &MeshOptions) -> Result<Meshed, MeshingError> {
+    let parts = extract(map, labels, &options.iso)?;
+    let (kept, stray): (Vec<TriSurface>, Vec<TriSurface>) =
+        parts.into_iter().partition(|p| p.volume().abs() >= options.min_component);
+    let dropped = (stray.len(), stray.iter().map(|p| p.volume().abs()).sum());
+    let Some(outer) = kept.first() else {
+        return Err(MeshingError::Bad { what: what.into(), problem: "no part of it encloses a volume".into() });
+    };
+    if outer.volume() <= 0.0 {
+        return Err(MeshingError::Bad { what: what.into(), problem: "its largest boundary is a cavity".into() });
+    }
+    // A second positive component is a separate piece of the organ: refuse rather than guess.
+    if let Some(p) = kept.iter().skip(1).find(|p| p.volume() > 0.0) {
+        return Err(MeshingError::Bad {
+            what: what.into(),
+            problem: format!(
+                "it is in separate pieces ({:.0} mm^3 and {:.0} mm^3); one organ must be one connected region",
+                outer.volume(),
+                p.volume()
+            ),
+        });
+    }
+    let density = options.vertices as f64 / outer.area();
+    let boundary: Vec<TriSurface> = kept
+        .iter()
+        .map(|p| {
+            let target = if std::ptr::eq(p, outer) { options.vertices } else { (density * p.area()).round() as usize };
+            let mut s = decimate(p, target.max(20));
+            improve(&mut s, 5);
+            s
+        })
+        .collect();
+    for (k, b) in boundary.iter().enumerate() {
+        b.check().map_err(|e| MeshingError::Bad {
+            what: what.into(),
+            problem: format!("boundary {k} after decimation: {e}"),
+        })?;
+    }
+    let refs: Vec<&TriSurface> = boundary.iter().collect();
+    let mesh = mesh_solid(&refs, what, &options.gmsh)?;
+    let quality = report(&mesh);
+    if let Some(p) = &quality.problem {
+        return Err(MeshingError::Bad {
+            what: what.into(),
+            problem: format!("the tetrahedral mesh is not valid: {p}"),
+        });
+    }
+    Ok(Meshed { mesh, quality, boundary, dropped })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Grid;
+    use crate::isosurface::tests::labels_of;
+    use crate::voxelize::tests::{sphere, torus};
+    use nalgebra::Vector3;
+
+    /// Label maps of a sphere, a torus and a hollow shell on the study's diagnostic voxels
+    /// (0.625 x 0.625 x 4 mm) become valid meshes with watertight manifold boundaries, no
+    /// dihedral angle below 10 degrees and the labelled volume within 2%.
+    #[test]
+    fn labels_become_valid_meshes_of_their_volume() {
+        let grid = Grid::axis_aligned([96, 96, 20], [0.625, 0.625, 4.0], Vector3::new(-30.0, -30.0, -38.0));
+        let shapes = [
+            ("sphere", vec![sphere(Vector3::new(0.3, -0.2, 0.4), 22.0, 24)]),
+            ("torus", vec![torus(Vector3::new(0.0, 0.0, 0.5), 18.0, 8.0, 64, 24)]),
+            ("hollow shell", vec![sphere(Vector3::zeros(), 25.0, 24), sphere(Vector3::zeros(), 17.0, 24)]),
+        ];
+        for (name, shape) in shapes {
+            let map = labels_of(&grid, &shape);
+            let m = mesh_label(&map, &[1], name, &MeshOptions { vertices: 600, ..MeshOptions::default() })
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+            let q = &m.quality;
+            assert_eq!(q.boundary_volumes.len(), shape.len(), "{name}: boundary components");
+            let error = q.volume / map.volume(1) - 1.0;
+            eprintln!(
+                "{name}: {} nodes, {} tets, dihedral {:.1}-{:.1} degrees, volume {:+.2}% of labelled",
+                q.nodes,
+                q.tets,
+                q.min_dihedral,
+                q.max_dihedral,
+                100.0 * error
+            );
+            assert!(q.min_dihedral >= 10.0, "{name}: minimum dihedral angle {}", q.min_dihedral);
+            if name == "sphere" {
+                // Single-threaded Gmsh: the same labels give the same mesh.
+                let again =
+                    mesh_label(&map, &[1], name, &MeshOptions { vertices: 600, ..MeshOptions::default() }).unwrap();
+                assert!(again.mesh.nodes == m.mesh.nodes && again.mesh.tets == m.mesh.tets, "{name}: meshes differ");
+            }
+            assert!(error.abs() < 0.02, "{name}: volume {} vs labelled {}", q.volume, map.volume(1));
+        }
+    }
+}
