@@ -15,33 +15,56 @@ use std::collections::{BinaryHeap, HashSet};
 /// is allowed.
 pub fn decimate(surface: &TriSurface, target: usize) -> TriSurface {
     let mut m = Work::new(surface);
-    let mut heap = BinaryHeap::new();
+    let mut first = Vec::new();
     for (a, around) in m.faces_of.iter().enumerate() {
         for &f in around {
             for &b in &m.faces[f as usize] {
-                if (b as usize) > a {
-                    m.push(&mut heap, a as u32, b);
+                // Each edge once (from its lower end, and from one of its two triangles).
+                if (b as usize) > a
+                    && m.faces[f as usize]
+                        .windows(2)
+                        .chain([[m.faces[f as usize][2], m.faces[f as usize][0]].as_slice()])
+                        .any(|w| w == [a as u32, b])
+                {
+                    first.push(m.entry(a as u32, b));
                 }
             }
         }
     }
+    let mut heap = BinaryHeap::from(first);
     let mut alive = surface.vertices.len();
+    // Edges refused at their turn, by vertex: retried once a collapse changes that
+    // vertex's neighbourhood.
+    let mut refused: Vec<Vec<u32>> = vec![Vec::new(); surface.vertices.len()];
+    let mut waiting: HashSet<(u32, u32)> = HashSet::new();
     while alive > target.max(4) {
         let Some(c) = heap.pop() else { break };
-        if m.stamp[c.a as usize] != c.stamp_a || m.stamp[c.b as usize] != c.stamp_b || !m.alive[c.b as usize] {
+        if m.stamp[c.a as usize] != c.stamp_a
+            || m.stamp[c.b as usize] != c.stamp_b
+            || !m.alive[c.b as usize]
+            || !m.alive[c.a as usize]
+        {
             continue;
         }
-        if m.collapse(c.a, c.b, c.position) {
-            alive -= 1;
-            // Every edge of the new one-ring may have become (in)valid: the stamps made the
-            // old entries stale, so all are queued again.
-            let mut ring = m.neighbours(c.a);
-            ring.push(c.a);
-            for &v in &ring {
-                for u in m.neighbours(v) {
-                    if v == c.a || u != c.a {
-                        m.push(&mut heap, v.min(u), v.max(u));
-                    }
+        if !m.collapse(c.a, c.b, m.best(c.a, c.b).1) {
+            if waiting.insert((c.a, c.b)) {
+                refused[c.a as usize].push(c.b);
+                refused[c.b as usize].push(c.a);
+            }
+            continue;
+        }
+        alive -= 1;
+        // Costs changed only along the merged vertex's edges; the neighbours' refused
+        // edges may now be allowed.
+        let ring = m.neighbours(c.a);
+        for &u in &ring {
+            m.push(&mut heap, c.a.min(u), c.a.max(u));
+        }
+        for v in ring.into_iter().chain([c.a, c.b]) {
+            for u in std::mem::take(&mut refused[v as usize]) {
+                let edge = (v.min(u), v.max(u));
+                if waiting.remove(&edge) && m.alive[u as usize] && m.alive[v as usize] && u != c.a && v != c.a {
+                    m.push(&mut heap, edge.0, edge.1);
                 }
             }
         }
@@ -145,7 +168,6 @@ struct Collapse {
     cost: f64,
     a: u32,
     b: u32,
-    position: Vector3<f64>,
     stamp_a: u32,
     stamp_b: u32,
 }
@@ -232,31 +254,40 @@ impl Work {
         n
     }
 
-    fn push(&self, heap: &mut BinaryHeap<Collapse>, a: u32, b: u32) {
+    /// The cheapest place to merge `a` and `b`, and its quadric cost.
+    fn best(&self, a: u32, b: u32) -> (f64, Vector3<f64>) {
         let q = self.quadric[a as usize] + self.quadric[b as usize];
         let cost = |p: &Vector3<f64>| {
             let h = p.push(1.0);
             (h.transpose() * q * h)[0].max(0.0)
         };
         let (pa, pb) = (self.vertices[a as usize], self.vertices[b as usize]);
-        let mut candidates = vec![pa, pb, 0.5 * (pa + pb)];
+        let mut best = (cost(&pa), pa);
+        let mut consider = |p: Vector3<f64>| {
+            let c = cost(&p);
+            if c < best.0 {
+                best = (c, p);
+            }
+        };
+        consider(pb);
+        consider(0.5 * (pa + pb));
         // The quadric's minimiser, when it is well defined and near the edge.
         let m: Matrix3<f64> = q.fixed_view::<3, 3>(0, 0).into_owned();
         if let Some(inv) = m.try_inverse() {
             let p = -inv * q.fixed_view::<3, 1>(0, 3);
             if (p - 0.5 * (pa + pb)).norm() <= (pa - pb).norm() {
-                candidates.push(p);
+                consider(p);
             }
         }
-        let position = candidates.into_iter().min_by(|x, y| cost(x).total_cmp(&cost(y))).unwrap_or(pa);
-        heap.push(Collapse {
-            cost: cost(&position),
-            a,
-            b,
-            position,
-            stamp_a: self.stamp[a as usize],
-            stamp_b: self.stamp[b as usize],
-        });
+        best
+    }
+
+    fn entry(&self, a: u32, b: u32) -> Collapse {
+        Collapse { cost: self.best(a, b).0, a, b, stamp_a: self.stamp[a as usize], stamp_b: self.stamp[b as usize] }
+    }
+
+    fn push(&self, heap: &mut BinaryHeap<Collapse>, a: u32, b: u32) {
+        heap.push(self.entry(a, b));
     }
 
     /// Merges `b` into `a` at `p` if that keeps the surface manifold, unfolded and free of
@@ -310,10 +341,10 @@ impl Work {
         self.vertices[a as usize] = p;
         self.quadric[a as usize] = self.quadric[a as usize] + self.quadric[b as usize];
         self.alive[b as usize] = false;
-        for v in na.into_iter().chain(nb) {
-            self.stamp[v as usize] += 1;
-        }
+        // The entries of a's and b's edges are stale; the others' costs did not change
+        // (their validity is checked when they are popped).
         self.stamp[a as usize] += 1;
+        self.stamp[b as usize] += 1;
         true
     }
 

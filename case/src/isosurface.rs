@@ -36,84 +36,114 @@ pub enum IsoError {
     TooLarge { labels: Vec<u16>, extent: f64, points: usize, spacing: f64 },
 }
 
+/// A scalar field sampled on an axis-aligned isotropic grid: positive inside.
+#[derive(Clone, Debug)]
+pub struct Field {
+    pub n: [usize; 3],
+    pub origin: Vector3<f64>,
+    pub spacing: f64,
+    pub values: Vec<f32>,
+}
+
+impl Field {
+    pub fn index(&self, i: usize, j: usize, k: usize) -> usize {
+        i + self.n[0] * (j + self.n[1] * k)
+    }
+
+    pub fn position(&self, g: usize) -> Vector3<f64> {
+        let n = self.n;
+        self.origin
+            + Vector3::new((g % n[0]) as f64, ((g / n[0]) % n[1]) as f64, (g / (n[0] * n[1])) as f64) * self.spacing
+    }
+
+    /// The indicator of `labels` in `map`, trilinearly interpolated, less one half, on an
+    /// isotropic grid of `spacing` mm covering those voxels with `margin` mm to spare.
+    pub fn occupancy(map: &LabelMap, labels: &[u16], spacing: f64, margin: f64) -> Result<Field, IsoError> {
+        let h = spacing;
+        if !(h > 0.0 && h.is_finite()) {
+            return Err(IsoError::Spacing(h));
+        }
+        let inside = |l: u16| labels.contains(&l);
+        let [nx, ny, nz] = map.grid.dims;
+        let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
+        for (n, _) in map.labels.iter().enumerate().filter(|(_, l)| inside(**l)) {
+            let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a]);
+            }
+        }
+        if lo[0] == usize::MAX {
+            return Err(IsoError::Absent(labels.to_vec()));
+        }
+        // The world box of the labelled voxels and one voxel around them (where the
+        // indicator falls to 0), plus the margin.
+        let (mut wlo, mut whi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+        for corner in 0..8 {
+            let c = Vector3::new(
+                if corner & 1 == 0 { lo[0] as f64 - 1.0 } else { hi[0] as f64 + 1.0 },
+                if corner & 2 == 0 { lo[1] as f64 - 1.0 } else { hi[1] as f64 + 1.0 },
+                if corner & 4 == 0 { lo[2] as f64 - 1.0 } else { hi[2] as f64 + 1.0 },
+            );
+            let w = map.grid.world(c);
+            wlo = wlo.inf(&w);
+            whi = whi.sup(&w);
+        }
+        let margin = margin.max(h);
+        let origin = wlo - Vector3::repeat(margin);
+        let n: [usize; 3] = std::array::from_fn(|a| ((whi[a] - wlo[a] + 2.0 * margin) / h).ceil() as usize + 1);
+        let points = n[0].saturating_mul(n[1]).saturating_mul(n[2]);
+        if points > 200_000_000 {
+            return Err(IsoError::TooLarge { labels: labels.to_vec(), extent: (whi - wlo).max(), points, spacing: h });
+        }
+        // The threshold sits just off 0.5 so that no sample lands exactly on it (midway
+        // between a labelled and an unlabelled voxel is common on aligned grids) and no
+        // triangle degenerates.
+        let to_index = map.grid.world_to_index();
+        let indicator = |i: isize, j: isize, k: isize| -> f64 {
+            if i < 0 || j < 0 || k < 0 || i >= nx as isize || j >= ny as isize || k >= nz as isize {
+                return 0.0;
+            }
+            inside(map.labels[map.grid.index(i as usize, j as usize, k as usize)]) as u8 as f64
+        };
+        let mut field = Field { n, origin, spacing: h, values: vec![0f32; points] };
+        for g in 0..points {
+            let p = (to_index * field.position(g).push(1.0)).xyz();
+            let base = p.map(f64::floor);
+            let f = p - base;
+            let (bi, bj, bk) = (base.x as isize, base.y as isize, base.z as isize);
+            let mut v = 0.0;
+            for c in 0..8 {
+                let (di, dj, dk) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
+                let weight = (if di == 1 { f.x } else { 1.0 - f.x })
+                    * (if dj == 1 { f.y } else { 1.0 - f.y })
+                    * (if dk == 1 { f.z } else { 1.0 - f.z });
+                if weight > 0.0 {
+                    v += weight * indicator(bi + di as isize, bj + dj as isize, bk + dk as isize);
+                }
+            }
+            field.values[g] = (v - 0.499_9) as f32;
+        }
+        Ok(field)
+    }
+
+    /// The zero level set, one closed surface per component, oriented out of the positive
+    /// region (a cavity's surface encloses a negative volume), Taubin-smoothed by
+    /// `smoothing` iterations, largest enclosed volume first.
+    pub fn surfaces(&self, smoothing: usize) -> Vec<TriSurface> {
+        let mut parts = march(&self.values, self.n, self.origin, self.spacing).components();
+        for p in &mut parts {
+            p.smooth(smoothing);
+        }
+        parts
+    }
+}
+
 /// The boundary of the voxels holding any of `labels`, one closed surface per component,
 /// oriented out of the labelled region (a cavity's surface encloses a negative volume),
 /// smoothed, largest enclosed volume first.
 pub fn extract(map: &LabelMap, labels: &[u16], options: &IsoOptions) -> Result<Vec<TriSurface>, IsoError> {
-    let h = options.spacing;
-    if !(h > 0.0 && h.is_finite()) {
-        return Err(IsoError::Spacing(h));
-    }
-    let inside = |l: u16| labels.contains(&l);
-    let [nx, ny, nz] = map.grid.dims;
-    let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
-    for (n, _) in map.labels.iter().enumerate().filter(|(_, l)| inside(**l)) {
-        let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
-        for a in 0..3 {
-            lo[a] = lo[a].min(ijk[a]);
-            hi[a] = hi[a].max(ijk[a]);
-        }
-    }
-    if lo[0] == usize::MAX {
-        return Err(IsoError::Absent(labels.to_vec()));
-    }
-    // The world box of the labelled voxels and one voxel around them (where the indicator
-    // falls to 0), plus a sample of margin.
-    let (mut wlo, mut whi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
-    for corner in 0..8 {
-        let c = Vector3::new(
-            if corner & 1 == 0 { lo[0] as f64 - 1.0 } else { hi[0] as f64 + 1.0 },
-            if corner & 2 == 0 { lo[1] as f64 - 1.0 } else { hi[1] as f64 + 1.0 },
-            if corner & 4 == 0 { lo[2] as f64 - 1.0 } else { hi[2] as f64 + 1.0 },
-        );
-        let w = map.grid.world(c);
-        wlo = wlo.inf(&w);
-        whi = whi.sup(&w);
-    }
-    let origin = wlo - Vector3::repeat(h);
-    let n: [usize; 3] = std::array::from_fn(|a| ((whi[a] - wlo[a]) / h).ceil() as usize + 3);
-    let points = n[0].saturating_mul(n[1]).saturating_mul(n[2]);
-    if points > 200_000_000 {
-        return Err(IsoError::TooLarge { labels: labels.to_vec(), extent: (whi - wlo).max(), points, spacing: h });
-    }
-    // The indicator, trilinearly interpolated at every sample, less the threshold. The
-    // threshold sits just off 0.5 so that no sample lands exactly on it (midway between a
-    // labelled and an unlabelled voxel is common on aligned grids) and no triangle degenerates.
-    let to_index = map.grid.world_to_index();
-    let indicator = |i: isize, j: isize, k: isize| -> f64 {
-        if i < 0 || j < 0 || k < 0 || i >= nx as isize || j >= ny as isize || k >= nz as isize {
-            return 0.0;
-        }
-        inside(map.labels[map.grid.index(i as usize, j as usize, k as usize)]) as u8 as f64
-    };
-    let mut value = vec![0f32; points];
-    for k in 0..n[2] {
-        for j in 0..n[1] {
-            for i in 0..n[0] {
-                let w = origin + Vector3::new(i as f64, j as f64, k as f64) * h;
-                let p = (to_index * w.push(1.0)).xyz();
-                let base = p.map(f64::floor);
-                let f = p - base;
-                let (bi, bj, bk) = (base.x as isize, base.y as isize, base.z as isize);
-                let mut v = 0.0;
-                for c in 0..8 {
-                    let (di, dj, dk) = (c & 1, (c >> 1) & 1, (c >> 2) & 1);
-                    let weight = (if di == 1 { f.x } else { 1.0 - f.x })
-                        * (if dj == 1 { f.y } else { 1.0 - f.y })
-                        * (if dk == 1 { f.z } else { 1.0 - f.z });
-                    if weight > 0.0 {
-                        v += weight * indicator(bi + di as isize, bj + dj as isize, bk + dk as isize);
-                    }
-                }
-                value[i + n[0] * (j + n[1] * k)] = (v - 0.499_9) as f32;
-            }
-        }
-    }
-    let mut parts = march(&value, n, origin, h).components();
-    for p in &mut parts {
-        p.smooth(options.smoothing);
-    }
-    Ok(parts)
+    Ok(Field::occupancy(map, labels, options.spacing, options.spacing)?.surfaces(options.smoothing))
 }
 
 /// Kuhn's six tetrahedra of a cube, as paths from corner 0 to corner 7 through one axis

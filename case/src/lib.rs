@@ -5,15 +5,22 @@
 //! Knows images, grids and surfaces; uses the FEM engine's meshes; knows nothing of the
 //! optimiser, gRPC or the database.
 
+pub mod anatomy;
 pub mod decimate;
+pub mod definition;
 pub mod dice;
 pub mod distance;
 pub mod gmsh;
 pub mod grid;
+pub mod hollow;
 pub mod isosurface;
 pub mod meshing;
 pub mod nifti;
+pub mod organs;
 pub mod quality;
+pub mod separate;
 pub mod surface;
+pub mod surface_file;
+pub mod transform;
 pub mod voxelize;
 pub mod vtu;

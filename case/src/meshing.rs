@@ -17,12 +17,20 @@ pub struct MeshOptions {
     pub vertices: usize,
     /// Boundary components enclosing less than this (mm^3) are stray voxels, dropped.
     pub min_component: f64,
+    /// The least distance kept between a lumen and the outer wall after decimation (mm).
+    pub clearance: f64,
     pub gmsh: GmshOptions,
 }
 
 impl Default for MeshOptions {
     fn default() -> Self {
-        MeshOptions { iso: IsoOptions::default(), vertices: 700, min_component: 50.0, gmsh: GmshOptions::default() }
+        MeshOptions {
+            iso: IsoOptions::default(),
+            vertices: 700,
+            min_component: 50.0,
+            clearance: 0.3,
+            gmsh: GmshOptions::default(),
+        }
     }
 }
 
@@ -48,7 +56,12 @@ pub struct Meshed {
 /// Meshes the region of `labels` in `map` (with whatever cavities it holds). `what` names
 /// the organ in errors.
 pub fn mesh_label(map: &LabelMap, labels: &[u16], what: &str, options: &MeshOptions) -> Result<Meshed, MeshingError> {
-    let parts = extract(map, labels, &options.iso)?;
+    mesh_parts(extract(map, labels, &options.iso)?, what, options)
+}
+
+/// Meshes the solid bounded by `parts` (closed surfaces from one field: the largest its
+/// outer wall, the ones with negative volume its cavities).
+pub fn mesh_parts(parts: Vec<TriSurface>, what: &str, options: &MeshOptions) -> Result<Meshed, MeshingError> {
     let (kept, stray): (Vec<TriSurface>, Vec<TriSurface>) =
         parts.into_iter().partition(|p| p.volume().abs() >= options.min_component);
     let dropped = (stray.len(), stray.iter().map(|p| p.volume().abs()).sum());
@@ -70,7 +83,7 @@ pub fn mesh_label(map: &LabelMap, labels: &[u16], what: &str, options: &MeshOpti
         });
     }
     let density = options.vertices as f64 / outer.area();
-    let boundary: Vec<TriSurface> = kept
+    let mut boundary: Vec<TriSurface> = kept
         .iter()
         .map(|p| {
             let target = if std::ptr::eq(p, outer) { options.vertices } else { (density * p.area()).round() as usize };
@@ -79,6 +92,13 @@ pub fn mesh_label(map: &LabelMap, labels: &[u16], what: &str, options: &MeshOpti
             s
         })
         .collect();
+    let (outer, lumens) = boundary.split_first_mut().expect("the outer wall was found above");
+    for (k, lumen) in lumens.iter_mut().enumerate() {
+        crate::separate::separate(outer, lumen, options.clearance).map_err(|p| MeshingError::Bad {
+            what: what.into(),
+            problem: format!("lumen {} after decimation: {p}", k + 1),
+        })?;
+    }
     for (k, b) in boundary.iter().enumerate() {
         b.check().map_err(|e| MeshingError::Bad {
             what: what.into(),

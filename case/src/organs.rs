@@ -1,0 +1,103 @@
+//! The three organs of a case's diagnostic label map as the simulation needs them: the
+//! vagina-uterus and the bladder as hollow tetrahedral meshes, the abdomino-pelvic cavity as
+//! a rigid surface.
+
+use crate::decimate::{decimate, improve};
+use crate::grid::LabelMap;
+use crate::hollow::{VaginaUterus, shell, signed_distance};
+use crate::isosurface::{Field, IsoError};
+use crate::meshing::{MeshOptions, Meshed, MeshingError, mesh_parts};
+use crate::surface::TriSurface;
+
+#[derive(Clone, Debug)]
+pub struct OrganOptions {
+    /// The fine grid the walls are cut on (mm): a fraction of the thinnest wall.
+    pub spacing: f64,
+    pub smoothing: usize,
+    pub bladder_wall: f64,
+    /// Outer-wall vertices after decimation (the study's meshes: ~1,350 and ~500 in all,
+    /// lumens included; ~500 for the cavity).
+    pub vagina_uterus_vertices: usize,
+    pub bladder_vertices: usize,
+    pub cavity_vertices: usize,
+    pub mesh: MeshOptions,
+}
+
+impl Default for OrganOptions {
+    fn default() -> Self {
+        OrganOptions {
+            spacing: 0.4,
+            smoothing: 10,
+            bladder_wall: 2.0,
+            vagina_uterus_vertices: 800,
+            bladder_vertices: 250,
+            cavity_vertices: 500,
+            mesh: MeshOptions::default(),
+        }
+    }
+}
+
+fn distance(map: &LabelMap, label: u16, o: &OrganOptions) -> Result<Field, IsoError> {
+    // A margin of a few samples, so the outer wall never touches the field's edge.
+    Ok(signed_distance(&Field::occupancy(map, &[label], o.spacing, 3.0 * o.spacing)?))
+}
+
+/// The vagina-uterus: its tissue between the contour and the lumen `vu` describes.
+pub fn vagina_uterus(map: &LabelMap, label: u16, vu: &VaginaUterus, o: &OrganOptions) -> Result<Meshed, MeshingError> {
+    let what = "vagina-uterus";
+    let (tissue, clearance) = vu.tissue(&distance(map, label, o)?);
+    if clearance < 1.0 {
+        return Err(MeshingError::Bad {
+            what: what.into(),
+            problem: format!(
+                "the uterine canal ({:.0} mm, the tandem's length) ends {clearance:.1} mm from the organ's surface: the centreline is too short or leaves the contour",
+                vu.canal_length
+            ),
+        });
+    }
+    let parts = tissue.surfaces(o.smoothing);
+    mesh_parts(parts, what, &MeshOptions { vertices: o.vagina_uterus_vertices, ..o.mesh.clone() })
+}
+
+/// The bladder: a shell of `bladder_wall` mm inside its contour.
+pub fn bladder(map: &LabelMap, label: u16, o: &OrganOptions) -> Result<Meshed, MeshingError> {
+    let parts = shell(&distance(map, label, o)?, o.bladder_wall).surfaces(o.smoothing);
+    mesh_parts(parts, "bladder", &MeshOptions { vertices: o.bladder_vertices, ..o.mesh.clone() })
+}
+
+/// The cavity's wall: the outer boundary of everything it holds (`labels`, organs
+/// included), decimated.
+pub fn cavity(map: &LabelMap, labels: &[u16], o: &OrganOptions) -> Result<TriSurface, MeshingError> {
+    let field = Field::occupancy(map, labels, 1.0, 2.0)?;
+    let outer = field.surfaces(o.smoothing).into_iter().next().filter(|s| s.volume() > 0.0).ok_or_else(|| {
+        MeshingError::Bad { what: "abdomino-pelvic cavity".into(), problem: "encloses no volume".into() }
+    })?;
+    let mut s = decimate(&outer, o.cavity_vertices);
+    improve(&mut s, 5);
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::anatomy::{Anatomy, diagnostic_grid};
+    use nalgebra::Vector3;
+
+    /// The phantom anatomy's organs mesh, hollow, at about the study's resolution.
+    #[test]
+    fn the_phantom_organs_mesh_hollow() {
+        let a = Anatomy::new(65.0, 1.0, Vector3::new(30.0, 22.0, 24.0));
+        let map = a.labels(&diagnostic_grid(Vector3::new(0.0, -22.0, 0.0)));
+        let o = OrganOptions { spacing: 0.5, ..OrganOptions::default() };
+        let (vagina, uterus) = a.centrelines();
+        let vu = VaginaUterus { vagina, uterus, wall: 1.0, canal_radius: 1.5, canal_length: 40.0 };
+        let m = vagina_uterus(&map, 1, &vu, &o).unwrap();
+        eprintln!("vagina-uterus {:?}", m.quality);
+        assert_eq!(m.quality.boundary_volumes.len(), 2, "an outer wall and one lumen");
+        let b = bladder(&map, 2, &o).unwrap();
+        eprintln!("bladder {:?}", b.quality);
+        assert_eq!(b.quality.boundary_volumes.len(), 2);
+        let c = cavity(&map, &[1, 2, 3], &o).unwrap();
+        c.check_outward().unwrap();
+    }
+}
