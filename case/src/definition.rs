@@ -154,3 +154,86 @@ impl Case {
         (Vector3::from(self.file.applicator.tandem_tip) - Vector3::from(self.file.applicator.tandem_base)).norm()
     }
 }
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::anatomy::Anatomy;
+    use crate::grid::Grid;
+    use crate::surface_file::write_stl;
+
+    /// A small valid case folder: the phantom anatomy on coarse grids, an identity
+    /// transform and a tandem-and-ovoids applicator.
+    pub fn fixture(dir: &Path) {
+        std::fs::create_dir_all(dir).unwrap();
+        let a = Anatomy::new(65.0, 1.0, Vector3::new(30.0, 22.0, 24.0));
+        let grid = Grid::axis_aligned([64, 64, 24], [2.0, 2.0, 4.0], Vector3::new(-63.0, -85.0, -46.0));
+        crate::nifti::write_labels(&dir.join("diagnostic.nii.gz"), &a.labels(&grid), Convention::Lps).unwrap();
+        crate::nifti::write_labels(&dir.join("planning.nii"), &a.labels(&grid), Convention::Lps).unwrap();
+        let (v, t) = brachyfit_fem::generate::tandem_and_ovoids();
+        write_stl(&dir.join("applicator.stl"), &TriSurface { vertices: v, triangles: t }).unwrap();
+        let (vagina, uterus) = a.centrelines();
+        let line = |l: &[Vector3<f64>]| {
+            l.iter().map(|p| format!("[{}, {}, {}]", p.x, p.y, p.z)).collect::<Vec<_>>().join(", ")
+        };
+        let toml = format!(
+            "convention = \"LPS\"\ndiagnostic = \"diagnostic.nii.gz\"\nplanning = \"planning.nii\"\n\n\
+             [transform]\nmatrix = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]\n\n\
+             [applicator]\nsurface = \"applicator.stl\"\ntandem_tip = [0, 0, 25]\ntandem_base = [0, 0, -10]\nstem = [0, 0, -20]\n\n\
+             [centreline]\nvagina = [{}]\nuterus = [{}]\n",
+            line(&vagina),
+            line(&uterus)
+        );
+        std::fs::write(dir.join("case.toml"), toml).unwrap();
+    }
+
+    fn expect_error(dir: &Path, file: &str, words: &[&str]) {
+        let e = Case::read(dir).unwrap_err();
+        let text = e.to_string();
+        assert!(e.path.ends_with(file), "{text}: should name {file}");
+        for w in words {
+            assert!(text.contains(w), "{text}: should say '{w}'");
+        }
+    }
+
+    #[test]
+    fn a_valid_case_reads_and_each_bad_input_is_named() {
+        let dir = std::env::temp_dir().join(format!("brachyfit-case-{}", std::process::id()));
+        fixture(&dir);
+        let case = Case::read(&dir).unwrap();
+        assert!((case.tandem_length() - 35.0).abs() < 1e-12);
+        assert!(case.diagnostic.count(2) > 0 && case.applicator.check().is_ok());
+        let toml = std::fs::read_to_string(dir.join("case.toml")).unwrap();
+        let with = |from: &str, to: &str| std::fs::write(dir.join("case.toml"), toml.replace(from, to)).unwrap();
+        let restore = || std::fs::write(dir.join("case.toml"), &toml).unwrap();
+
+        // A label that is not in the maps.
+        with("[transform]", "[labels]\nbladder = 9\n\n[transform]");
+        expect_error(&dir, "diagnostic.nii.gz", &["bladder", "label 9", "empty"]);
+        // An organ erased from the planning map.
+        restore();
+        let mut planning = crate::nifti::read_labels(&dir.join("planning.nii"), Convention::Lps).unwrap();
+        planning.labels.iter_mut().filter(|l| **l == 2).for_each(|l| *l = 3);
+        crate::nifti::write_labels(&dir.join("planning.nii"), &planning, Convention::Lps).unwrap();
+        expect_error(&dir, "planning.nii", &["bladder", "empty"]);
+        // A truncated NIfTI file.
+        let bytes = std::fs::read(dir.join("diagnostic.nii.gz")).unwrap();
+        std::fs::write(dir.join("diagnostic.nii.gz"), &bytes[..bytes.len() / 2]).unwrap();
+        expect_error(&dir, "diagnostic.nii.gz", &["truncated"]);
+        fixture(&dir);
+        // A transform that scales.
+        with("[[1, 0, 0, 0], [0, 1, 0, 0]", "[[1.05, 0, 0, 0], [0, 1, 0, 0]");
+        expect_error(&dir, "case.toml", &["[transform]", "not rigid"]);
+        // An applicator with a hole.
+        restore();
+        let mut stl = crate::surface_file::read(&dir.join("applicator.stl")).unwrap();
+        stl.triangles.remove(100);
+        write_stl(&dir.join("applicator.stl"), &stl).unwrap();
+        expect_error(&dir, "applicator.stl", &["applicator", "not watertight"]);
+        // A misspelt key.
+        fixture(&dir);
+        with("convention", "convension");
+        expect_error(&dir, "case.toml", &["convension"]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
