@@ -89,13 +89,7 @@ mod tests {
     }
 
     fn mask_of(grid: &Grid, v: &[Vector3<f64>], t: &[[u32; 3]], label: u16) -> LabelMap {
-        let mut m = LabelMap::new(grid.clone());
-        for (l, inside) in m.labels.iter_mut().zip(voxelize(grid, v, t).unwrap().mask()) {
-            if inside {
-                *l = label;
-            }
-        }
-        m
+        voxelize(grid, v, t).unwrap().labels(grid, label)
     }
 
     #[test]
