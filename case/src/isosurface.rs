@@ -64,7 +64,7 @@ impl Field {
             return Err(IsoError::Spacing(h));
         }
         let inside = |l: u16| labels.contains(&l);
-        let [nx, ny, nz] = map.grid.dims;
+        let [nx, ny, _] = map.grid.dims;
         let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
         for (n, _) in map.labels.iter().enumerate().filter(|(_, l)| inside(**l)) {
             let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
@@ -96,6 +96,21 @@ impl Field {
         if points > 200_000_000 {
             return Err(IsoError::TooLarge { labels: labels.to_vec(), extent: (whi - wlo).max(), points, spacing: h });
         }
+        let mut field = Field { n, origin, spacing: h, values: vec![0f32; points] };
+        field.sample(map, labels);
+        Ok(field)
+    }
+
+    /// The occupancy of `labels` in `map` on this field's grid (its values replaced).
+    pub fn occupancy_like(&self, map: &LabelMap, labels: &[u16]) -> Field {
+        let mut f = self.clone();
+        f.sample(map, labels);
+        f
+    }
+
+    fn sample(&mut self, map: &LabelMap, labels: &[u16]) {
+        let inside = |l: u16| labels.contains(&l);
+        let [nx, ny, nz] = map.grid.dims;
         // The threshold sits just off 0.5 so that no sample lands exactly on it (midway
         // between a labelled and an unlabelled voxel is common on aligned grids) and no
         // triangle degenerates.
@@ -106,9 +121,8 @@ impl Field {
             }
             inside(map.labels[map.grid.index(i as usize, j as usize, k as usize)]) as u8 as f64
         };
-        let mut field = Field { n, origin, spacing: h, values: vec![0f32; points] };
-        for g in 0..points {
-            let p = (to_index * field.position(g).push(1.0)).xyz();
+        for g in 0..self.values.len() {
+            let p = (to_index * self.position(g).push(1.0)).xyz();
             let base = p.map(f64::floor);
             let f = p - base;
             let (bi, bj, bk) = (base.x as isize, base.y as isize, base.z as isize);
@@ -122,9 +136,8 @@ impl Field {
                     v += weight * indicator(bi + di as isize, bj + dj as isize, bk + dk as isize);
                 }
             }
-            field.values[g] = (v - 0.499_9) as f32;
+            self.values[g] = (v - 0.499_9) as f32;
         }
-        Ok(field)
     }
 
     /// The zero level set, one closed surface per component, oriented out of the positive

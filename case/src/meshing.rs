@@ -7,6 +7,7 @@ use crate::gmsh::{GmshError, GmshOptions, mesh_solid};
 use crate::grid::LabelMap;
 use crate::isosurface::{IsoError, IsoOptions, extract};
 use crate::quality::{Quality, report};
+use crate::separate::{Side, separate};
 use crate::surface::TriSurface;
 use brachyfit_fem::mesh::TetMesh;
 
@@ -56,12 +57,18 @@ pub struct Meshed {
 /// Meshes the region of `labels` in `map` (with whatever cavities it holds). `what` names
 /// the organ in errors.
 pub fn mesh_label(map: &LabelMap, labels: &[u16], what: &str, options: &MeshOptions) -> Result<Meshed, MeshingError> {
-    mesh_parts(extract(map, labels, &options.iso)?, what, options)
+    mesh_parts(extract(map, labels, &options.iso)?, &[], what, options)
 }
 
 /// Meshes the solid bounded by `parts` (closed surfaces from one field: the largest its
-/// outer wall, the ones with negative volume its cavities).
-pub fn mesh_parts(parts: Vec<TriSurface>, what: &str, options: &MeshOptions) -> Result<Meshed, MeshingError> {
+/// outer wall, the ones with negative volume its cavities), its outer wall kept
+/// `options.clearance` outside each of `apart_from` (organs already meshed).
+pub fn mesh_parts(
+    parts: Vec<TriSurface>,
+    apart_from: &[&TriSurface],
+    what: &str,
+    options: &MeshOptions,
+) -> Result<Meshed, MeshingError> {
     let (kept, stray): (Vec<TriSurface>, Vec<TriSurface>) =
         parts.into_iter().partition(|p| p.volume().abs() >= options.min_component);
     let dropped = (stray.len(), stray.iter().map(|p| p.volume().abs()).sum());
@@ -93,8 +100,14 @@ pub fn mesh_parts(parts: Vec<TriSurface>, what: &str, options: &MeshOptions) -> 
         })
         .collect();
     let (outer, lumens) = boundary.split_first_mut().expect("the outer wall was found above");
+    for (k, other) in apart_from.iter().enumerate() {
+        separate(other, outer, Side::Outside, options.clearance).map_err(|p| MeshingError::Bad {
+            what: what.into(),
+            problem: format!("kept clear of organ {}: {p}", k + 1),
+        })?;
+    }
     for (k, lumen) in lumens.iter_mut().enumerate() {
-        crate::separate::separate(outer, lumen, options.clearance).map_err(|p| MeshingError::Bad {
+        separate(outer, lumen, Side::Inside, options.clearance).map_err(|p| MeshingError::Bad {
             what: what.into(),
             problem: format!("lumen {} after decimation: {p}", k + 1),
         })?;

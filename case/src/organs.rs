@@ -15,6 +15,9 @@ pub struct OrganOptions {
     pub spacing: f64,
     pub smoothing: usize,
     pub bladder_wall: f64,
+    /// The gap cut between organs whose contours touch (mm): the bladder gives way to the
+    /// vagina-uterus by this much, so their meshes start apart.
+    pub organ_gap: f64,
     /// Outer-wall vertices after decimation (the study's meshes: ~1,350 and ~500 in all,
     /// lumens included; ~500 for the cavity).
     pub vagina_uterus_vertices: usize,
@@ -29,6 +32,7 @@ impl Default for OrganOptions {
             spacing: 0.4,
             smoothing: 10,
             bladder_wall: 2.0,
+            organ_gap: 1.0,
             vagina_uterus_vertices: 800,
             bladder_vertices: 250,
             cavity_vertices: 500,
@@ -56,13 +60,31 @@ pub fn vagina_uterus(map: &LabelMap, label: u16, vu: &VaginaUterus, o: &OrganOpt
         });
     }
     let parts = tissue.surfaces(o.smoothing);
-    mesh_parts(parts, what, &MeshOptions { vertices: o.vagina_uterus_vertices, ..o.mesh.clone() })
+    mesh_parts(parts, &[], what, &MeshOptions { vertices: o.vagina_uterus_vertices, ..o.mesh.clone() })
 }
 
-/// The bladder: a shell of `bladder_wall` mm inside its contour.
-pub fn bladder(map: &LabelMap, label: u16, o: &OrganOptions) -> Result<Meshed, MeshingError> {
-    let parts = shell(&distance(map, label, o)?, o.bladder_wall).surfaces(o.smoothing);
-    mesh_parts(parts, "bladder", &MeshOptions { vertices: o.bladder_vertices, ..o.mesh.clone() })
+/// The bladder: a shell of `bladder_wall` mm inside its contour, `organ_gap` mm clear of
+/// the `neighbour` label (the vagina-uterus) where their contours touch, and kept clear of
+/// `neighbour_wall` (its meshed outer wall) after decimation.
+pub fn bladder(
+    map: &LabelMap,
+    label: u16,
+    neighbour: u16,
+    neighbour_wall: &TriSurface,
+    o: &OrganOptions,
+) -> Result<Meshed, MeshingError> {
+    // The contour less the neighbour grown by the gap, and the wall inside that: the
+    // whole wall gives way, so it stays a closed shell around its lumen.
+    let own = distance(map, label, o)?;
+    let other = signed_distance(&own.occupancy_like(map, &[neighbour]));
+    let gap = o.organ_gap as f32;
+    let mut region = own;
+    for (r, d) in region.values.iter_mut().zip(&other.values) {
+        *r = r.min(-d - gap);
+    }
+    let tissue = shell(&signed_distance(&region), o.bladder_wall);
+    let parts = tissue.surfaces(o.smoothing);
+    mesh_parts(parts, &[neighbour_wall], "bladder", &MeshOptions { vertices: o.bladder_vertices, ..o.mesh.clone() })
 }
 
 /// The cavity's wall: the outer boundary of everything it holds (`labels`, organs
@@ -94,10 +116,14 @@ mod tests {
         let m = vagina_uterus(&map, 1, &vu, &o).unwrap();
         eprintln!("vagina-uterus {:?}", m.quality);
         assert_eq!(m.quality.boundary_volumes.len(), 2, "an outer wall and one lumen");
-        let b = bladder(&map, 2, &o).unwrap();
+        let b = bladder(&map, 2, 1, &m.boundary[0], &o).unwrap();
         eprintln!("bladder {:?}", b.quality);
         assert_eq!(b.quality.boundary_volumes.len(), 2);
         let c = cavity(&map, &[1, 2, 3], &o).unwrap();
         c.check_outward().unwrap();
+        // The contours touch; the meshes must not.
+        use crate::separate::crossings;
+        assert!(crossings(&m.boundary[0], &b.boundary[0]).is_empty());
+        assert!(crossings(&m.boundary[0], &c).is_empty() && crossings(&b.boundary[0], &c).is_empty());
     }
 }

@@ -1,4 +1,4 @@
-//! Keeps a lumen inside its organ's wall after decimation.
+//! Keeps a lumen inside its organ's wall, and one organ clear of another, after decimation.
 //!
 //! The outer wall and the lumen are decimated separately, each within a fraction of a
 //! millimetre of where it was; across a 1 mm vaginal wall that is enough for the two to
@@ -6,13 +6,15 @@
 //! vagina), and a mesher cannot fill a wall that crosses itself. So lumen vertices too close
 //! to the outer wall, and lumen triangles too close to its vertices, are pushed into the
 //! cavity until a clearance holds: the lumen is the modelling assumption, the contour is
-//! the data, and only the lumen moves.
+//! the data, and only the lumen moves. Organs whose contours touch (the bladder against the
+//! uterus) come out of decimation crossing each other the same way; the simulation must
+//! start with no surface crossing another, so one organ yields, locally, by the clearance.
 
 use crate::surface::TriSurface;
 use nalgebra::Vector3;
 use parry3d_f64::math::{Pose, Vector as PVector};
-use parry3d_f64::query::PointQuery;
-use parry3d_f64::shape::{FeatureId, TriMesh, TriMeshFlags, Triangle};
+use parry3d_f64::query::{PointQuery, PointQueryWithLocation};
+use parry3d_f64::shape::{TriMesh, TriMeshFlags, Triangle, TrianglePointLocation};
 
 fn pv(v: &Vector3<f64>) -> PVector {
     PVector::new(v.x, v.y, v.z)
@@ -35,48 +37,57 @@ fn normals(s: &TriSurface) -> Vec<Vector3<f64>> {
     n.iter().map(|v| v.try_normalize(0.0).unwrap_or_else(Vector3::zeros)).collect()
 }
 
-/// Pushes `lumen` (oriented into its cavity) away from `outer` (outward) until every lumen
-/// vertex is inside `outer` at least `clearance` from it and every vertex of `outer` is at
-/// least `clearance` from `lumen`. Returns how many vertex moves it made, or an error if the
-/// surfaces still cross.
-pub fn separate(outer: &TriSurface, lumen: &mut TriSurface, clearance: f64) -> Result<usize, String> {
-    let outer_mesh = oriented(outer).ok_or("the outer wall cannot be indexed")?;
+/// Where `moving` must lie with respect to the solid `fixed` encloses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Side {
+    /// Inside it (a lumen in its wall, oriented into its cavity).
+    Inside,
+    /// Outside it (another organ, oriented outward).
+    Outside,
+}
+
+/// Pushes `moving` away from `fixed` until every vertex of `moving` is on `side` of it at
+/// least `clearance` away, and every vertex of `fixed` is at least `clearance` from
+/// `moving`. Only `moving` changes. Returns how many vertex moves it made, or an error if
+/// the surfaces still cross.
+pub fn separate(fixed: &TriSurface, moving: &mut TriSurface, side: Side, clearance: f64) -> Result<usize, String> {
+    let inside = side == Side::Inside;
+    // `moving` retreats along its own normals for a lumen (they point into its cavity,
+    // away from the wall), against them for an organ (they point out, at the other one).
+    let retreat = if inside { 1.0 } else { -1.0 };
+    let fixed_mesh = oriented(fixed).ok_or("the fixed surface cannot be indexed")?;
     let mut moves = 0;
+    // Directions fixed from the start, and steps of at most the clearance: normals
+    // recomputed on a dented surface can turn over and run away.
+    let n = normals(moving);
     for _ in 0..50 {
-        let n = normals(lumen);
-        let mut push = vec![0.0f64; lumen.vertices.len()];
-        for (v, x) in lumen.vertices.iter().enumerate() {
-            let p = outer_mesh.project_local_point(pv(x), false);
+        let mut push = vec![0.0f64; moving.vertices.len()];
+        for (v, x) in moving.vertices.iter().enumerate() {
+            let p = fixed_mesh.project_local_point(pv(x), false);
             let d = (Vector3::new(p.point.x, p.point.y, p.point.z) - x).norm();
-            let signed = if p.is_inside { d } else { -d };
+            let signed = if p.is_inside == inside { d } else { -d };
             if signed < clearance {
                 push[v] = push[v].max(clearance - signed);
             }
         }
-        let lumen_mesh = oriented(lumen).ok_or("the lumen cannot be indexed")?;
-        for x in &outer.vertices {
-            let (p, feature) = lumen_mesh.project_local_point_and_get_feature(pv(x));
+        let moving_mesh = oriented(moving).ok_or("the moving surface cannot be indexed")?;
+        for x in &fixed.vertices {
+            let (p, (triangle, location)) = moving_mesh.project_local_point_and_get_location(pv(x), false);
             let d = (Vector3::new(p.point.x, p.point.y, p.point.z) - x).norm();
-            // The wall's own vertices lie on the tissue side of the lumen ("inside" it,
-            // as the lumen is oriented into its cavity).
-            let signed = if p.is_inside { d } else { -d };
+            // A wall's vertices lie on the tissue side of its lumen ("inside" it, as the
+            // lumen is oriented into its cavity); another organ's lie outside.
+            let signed = if p.is_inside == inside { d } else { -d };
             if signed < clearance {
-                let face = match feature {
-                    FeatureId::Face(f) => Some(f as usize % lumen.triangles.len()),
-                    _ => None,
-                };
-                let near: Vec<u32> = match face {
-                    Some(f) => lumen.triangles[f].to_vec(),
-                    None => {
-                        // An edge or vertex: the lumen vertices nearest the point.
-                        let mut best = (f64::INFINITY, 0u32);
-                        for (v, y) in lumen.vertices.iter().enumerate() {
-                            let e = (y - x).norm();
-                            if e < best.0 {
-                                best = (e, v as u32);
-                            }
-                        }
-                        vec![best.1]
+                // The triangle it is nearest to, or for an edge or a vertex all the
+                // vertices of `moving` about as near: pushing one end of an edge alone
+                // would barely move the edge.
+                let near: Vec<u32> = match location {
+                    TrianglePointLocation::OnFace(..) => moving.triangles[triangle as usize].to_vec(),
+                    _ => {
+                        let reach = d + 2.0 * clearance;
+                        (0..moving.vertices.len() as u32)
+                            .filter(|&v| (moving.vertices[v as usize] - x).norm() <= reach)
+                            .collect()
                     }
                 };
                 for v in near {
@@ -84,16 +95,16 @@ pub fn separate(outer: &TriSurface, lumen: &mut TriSurface, clearance: f64) -> R
                 }
             }
         }
-        // Vertices clear, edges may still cross: push the lumen triangles that do.
-        for (_, b) in crossings(outer, lumen) {
-            for v in lumen.triangles[b] {
+        // Vertices clear, edges may still cross: push the triangles of `moving` that do.
+        for (_, b) in crossings(fixed, moving) {
+            for v in moving.triangles[b] {
                 push[v as usize] = push[v as usize].max(clearance);
             }
         }
         let mut any = false;
         for (v, &p) in push.iter().enumerate() {
             if p > 0.0 {
-                lumen.vertices[v] += n[v] * (p + 0.05 * clearance);
+                moving.vertices[v] += n[v] * (retreat * (p + 0.05 * clearance).min(clearance));
                 moves += 1;
                 any = true;
             }
@@ -102,9 +113,13 @@ pub fn separate(outer: &TriSurface, lumen: &mut TriSurface, clearance: f64) -> R
             return Ok(moves);
         }
     }
-    match crossings(outer, lumen).first() {
-        Some((a, b)) => Err(format!("outer triangle {a} still crosses lumen triangle {b} after 50 rounds")),
-        None => Err(format!("the lumen could not be kept {clearance} mm inside the wall in 50 rounds")),
+    match crossings(fixed, moving).first() {
+        Some((a, b)) => Err(format!(
+            "triangle {a} {:?} still crosses triangle {b} {:?} after 50 rounds",
+            fixed.triangles[*a].map(|v| fixed.vertices[v as usize]),
+            moving.triangles[*b].map(|v| moving.vertices[v as usize])
+        )),
+        None => Err(format!("could not keep a clearance of {clearance} mm in 50 rounds")),
     }
 }
 
@@ -131,8 +146,11 @@ pub fn crossings(a: &TriSurface, b: &TriSurface) -> Vec<(usize, usize)> {
                 continue;
             }
             let (ta, tb) = (tri(a, &a.triangles[i]), tri(b, &b.triangles[j]));
-            let hit = parry3d_f64::query::intersection_test(&Pose::identity(), &ta, &Pose::identity(), &tb);
-            if hit.map_or(true, |h| h.intersecting) {
+            // GJK distance (parry has no triangle-triangle intersection test, and reports
+            // that as an error rather than an answer).
+            let gap = parry3d_f64::query::distance(&Pose::identity(), &ta, &Pose::identity(), &tb)
+                .map_or(0.0, |d| d.distance);
+            if gap <= 1e-9 {
                 found.push((i, j));
             }
         }
@@ -153,12 +171,29 @@ mod tests {
         let (v, t) = sphere(Vector3::new(1.5, 0.0, 0.0), 9.0, 8);
         let mut lumen = TriSurface { vertices: v, triangles: t.iter().map(|t| [t[0], t[2], t[1]]).collect() };
         assert!(!crossings(&outer, &lumen).is_empty());
-        let moves = separate(&outer, &mut lumen, 0.3).unwrap();
+        let moves = separate(&outer, &mut lumen, Side::Inside, 0.3).unwrap();
         assert!(moves > 0);
         assert!(crossings(&outer, &lumen).is_empty());
         lumen.check().unwrap();
         // Only the side that was too close moved: the far side keeps its 2.5 mm.
         let far = lumen.vertices.iter().map(|x| x.x).fold(f64::INFINITY, f64::min);
         assert!((far - (1.5 - 9.0)).abs() < 0.2, "{far}");
+    }
+
+    #[test]
+    fn an_organ_overlapping_another_yields_where_they_meet() {
+        let (v, t) = sphere(Vector3::zeros(), 10.0, 8);
+        let fixed = TriSurface { vertices: v, triangles: t };
+        // A second ball overlapping the first by 1 mm.
+        let (v, t) = sphere(Vector3::new(17.0, 0.0, 0.0), 8.0, 8);
+        let mut other = TriSurface { vertices: v, triangles: t };
+        assert!(!crossings(&fixed, &other).is_empty());
+        separate(&fixed, &mut other, Side::Outside, 0.3).unwrap();
+        assert!(crossings(&fixed, &other).is_empty());
+        other.check_outward().unwrap();
+        let near = other.vertices.iter().map(|x| x.x).fold(f64::INFINITY, f64::min);
+        assert!(near > 10.0, "{near}");
+        let far = other.vertices.iter().map(|x| x.x).fold(f64::NEG_INFINITY, f64::max);
+        assert!((far - 25.0).abs() < 0.1, "{far}");
     }
 }
