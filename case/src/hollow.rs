@@ -124,7 +124,8 @@ pub fn to_polyline(x: &V, line: &[V]) -> (f64, usize) {
 
 /// The first `length` mm of a polyline.
 pub fn prefix(line: &[V], length: f64) -> Vec<V> {
-    let mut out = vec![line[0]];
+    let Some(&first) = line.first() else { return Vec::new() };
+    let mut out = vec![first];
     let mut left = length;
     for w in line.windows(2) {
         let l = (w[1] - w[0]).norm();
@@ -153,8 +154,12 @@ impl VaginaUterus {
     /// two cavities join) up the uterus for the canal's length.
     pub fn canal(&self) -> Vec<V> {
         let n = self.vagina.len();
-        let into_vagina = (self.vagina[n - 2] - self.vagina[n - 1]).normalize();
-        let mut canal = vec![self.uterus[0] + 3.0 * into_vagina];
+        let into_vagina = match n {
+            0 | 1 => None,
+            _ => (self.vagina[n - 2] - self.vagina[n - 1]).try_normalize(1e-9),
+        };
+        let os = self.uterus.first().copied().unwrap_or_else(V::zeros);
+        let mut canal: Vec<V> = into_vagina.map(|d| os + 3.0 * d).into_iter().collect();
         canal.extend(prefix(&self.uterus, self.canal_length));
         canal
     }
@@ -175,9 +180,12 @@ impl VaginaUterus {
             let lumen = vaginal.max(canal_field);
             values.push(d.min(-lumen));
         }
-        let end = *canal.last().unwrap_or(&self.uterus[0]);
-        let g = nearest_sample(distance, &end);
-        (Field { values, ..distance.clone() }, distance.values[g] as f64 - self.canal_radius)
+        // No canal (no uterine centreline) cannot break through.
+        let clearance = match canal.last() {
+            Some(end) => distance.values[nearest_sample(distance, end)] as f64 - self.canal_radius,
+            None => f64::INFINITY,
+        };
+        (Field { values, ..distance.clone() }, clearance)
     }
 }
 
