@@ -166,6 +166,23 @@ mod tests {
             );
             assert!(q.min_dihedral >= 10.0, "{name}: minimum dihedral angle {}", q.min_dihedral);
             if name == "sphere" {
+                // The same sphere on an oblique scan (rotated 20 degrees about two axes).
+                let r = nalgebra::Rotation3::from_euler_angles(0.35, 0.0, 0.35).into_inner();
+                let mut oblique = grid.clone();
+                let linear = r * grid.linear();
+                oblique.affine.fixed_view_mut::<3, 3>(0, 0).copy_from(&linear);
+                oblique.affine.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-linear * Vector3::new(47.5, 47.5, 9.5)));
+                let tilted = labels_of(&oblique, &shape);
+                let t =
+                    mesh_label(&tilted, &[1], name, &MeshOptions { vertices: 600, ..MeshOptions::default() }).unwrap();
+                let error = t.quality.volume / tilted.volume(1) - 1.0;
+                eprintln!(
+                    "oblique sphere: dihedral {:.1}-{:.1}, volume {:+.2}%",
+                    t.quality.min_dihedral,
+                    t.quality.max_dihedral,
+                    100.0 * error
+                );
+                assert!(t.quality.min_dihedral >= 10.0 && error.abs() < 0.02, "oblique: {:?}", t.quality);
                 // Single-threaded Gmsh: the same labels give the same mesh.
                 let again =
                     mesh_label(&map, &[1], name, &MeshOptions { vertices: 600, ..MeshOptions::default() }).unwrap();
