@@ -90,7 +90,9 @@ pub fn bladder(
 /// The cavity's wall: the outer boundary of everything it holds (`labels`, organs
 /// included), decimated.
 pub fn cavity(map: &LabelMap, labels: &[u16], o: &OrganOptions) -> Result<TriSurface, MeshingError> {
-    let field = Field::occupancy(map, labels, 1.0, 2.0)?;
+    // A surface of ~500 vertices needs no fine sampling: 2 mm (it was 1 mm: four times the
+    // samples and ~220k vertices for the decimation to remove, 3.4 s of it).
+    let field = Field::occupancy(map, labels, 2.0, 4.0)?;
     let outer = field.surfaces(o.smoothing).into_iter().next().filter(|s| s.volume() > 0.0).ok_or_else(|| {
         MeshingError::Bad { what: "abdomino-pelvic cavity".into(), problem: "encloses no volume".into() }
     })?;
