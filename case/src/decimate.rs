@@ -101,6 +101,8 @@ fn flip_edges(s: &mut TriSurface) {
         valence[b as usize] += 1;
     }
     let mut touched = vec![false; s.triangles.len()];
+    // Edges made by this pass's flips: `edges` does not know them.
+    let mut made: HashSet<(u32, u32)> = HashSet::new();
     for (a, b) in keys {
         let fs = &edges[&(a, b)];
         if fs.len() != 2 || touched[fs[0]] || touched[fs[1]] {
@@ -109,7 +111,13 @@ fn flip_edges(s: &mut TriSurface) {
         let (f1, f2) = (fs[0], fs[1]);
         let opposite = |f: usize| s.triangles[f].into_iter().find(|&v| v != a && v != b).unwrap_or(a);
         let (c, d) = (opposite(f1), opposite(f2));
-        if c == d || edges.contains_key(&(c.min(d), c.max(d))) || valence[a as usize] <= 3 || valence[b as usize] <= 3 {
+        let diagonal = (c.min(d), c.max(d));
+        if c == d
+            || edges.contains_key(&diagonal)
+            || made.contains(&diagonal)
+            || valence[a as usize] <= 3
+            || valence[b as usize] <= 3
+        {
             continue;
         }
         let p = |v: u32| s.vertices[v as usize];
@@ -135,6 +143,7 @@ fn flip_edges(s: &mut TriSurface) {
         s.triangles[f2] = new2;
         touched[f1] = true;
         touched[f2] = true;
+        made.insert(diagonal);
         valence[a as usize] -= 1;
         valence[b as usize] -= 1;
         valence[c as usize] += 1;
