@@ -12,8 +12,10 @@ use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashSet};
 
 /// Collapses edges, cheapest first, until at most `target` vertices remain or no collapse
-/// is allowed.
-pub fn decimate(surface: &TriSurface, target: usize) -> TriSurface {
+/// is allowed. A collapse whose quadric error, per unit of the area it stands for, exceeds
+/// `max_error`^2 (a root-mean-square distance from the original surface, mm) is not
+/// allowed: a thin wall's two sides must each stay close to where they were, or they cross.
+pub fn decimate(surface: &TriSurface, target: usize, max_error: f64) -> TriSurface {
     let mut m = Work::new(surface);
     let mut first = Vec::new();
     for (a, around) in m.faces_of.iter().enumerate() {
@@ -44,6 +46,11 @@ pub fn decimate(surface: &TriSurface, target: usize) -> TriSurface {
             || !m.alive[c.b as usize]
             || !m.alive[c.a as usize]
         {
+            continue;
+        }
+        let area = m.area[c.a as usize] + m.area[c.b as usize];
+        if c.cost > max_error * max_error * area {
+            // Quadrics only grow: this edge will never be cheap enough.
             continue;
         }
         if !m.collapse(c.a, c.b, m.best(c.a, c.b).1) {
@@ -206,6 +213,8 @@ struct Work {
     face_alive: Vec<bool>,
     faces_of: Vec<Vec<u32>>,
     quadric: Vec<Matrix4<f64>>,
+    /// The area each vertex's quadric was accumulated over (a third of each triangle's).
+    area: Vec<f64>,
     alive: Vec<bool>,
     /// Bumped whenever a vertex's neighbourhood changes: older heap entries are stale.
     stamp: Vec<u32>,
@@ -226,6 +235,7 @@ impl Work {
         let n = s.vertices.len();
         let mut faces_of = vec![Vec::new(); n];
         let mut quadric = vec![Matrix4::zeros(); n];
+        let mut area = vec![0.0; n];
         for (f, t) in s.triangles.iter().enumerate() {
             let [a, b, c] = t.map(|v| s.vertices[v as usize]);
             let nrm = normal(a, b, c);
@@ -238,6 +248,7 @@ impl Work {
                 let q = plane * plane.transpose() * (0.5 * area2);
                 for &v in t {
                     quadric[v as usize] += q;
+                    area[v as usize] += area2 / 6.0;
                 }
             }
             for &v in t {
@@ -250,6 +261,7 @@ impl Work {
             face_alive: vec![true; s.triangles.len()],
             faces_of,
             quadric,
+            area,
             alive: vec![true; n],
             stamp: vec![0; n],
         }
@@ -349,6 +361,7 @@ impl Work {
         self.faces_of[a as usize].extend(moved);
         self.vertices[a as usize] = p;
         self.quadric[a as usize] = self.quadric[a as usize] + self.quadric[b as usize];
+        self.area[a as usize] += self.area[b as usize];
         self.alive[b as usize] = false;
         // The entries of a's and b's edges are stale; the others' costs did not change
         // (their validity is checked when they are popped).
@@ -390,7 +403,7 @@ mod tests {
             ("torus", torus(Vector3::new(0.0, 0.0, 0.5), 13.0, 6.0, 64, 24)),
         ] {
             let dense = extract(&labels_of(&grid, &[shape]), &[1], &IsoOptions::default()).unwrap().remove(0);
-            let mut coarse = decimate(&dense, 500);
+            let mut coarse = decimate(&dense, 500, f64::INFINITY);
             improve(&mut coarse, 5);
             coarse.check_outward().unwrap_or_else(|e| panic!("{name}: {e}"));
             assert!(coarse.vertices.len() <= 500 && coarse.vertices.len() > 450, "{name}: {}", coarse.vertices.len());

@@ -20,6 +20,9 @@ pub struct MeshOptions {
     pub min_component: f64,
     /// The least distance kept between a lumen and the outer wall after decimation (mm).
     pub clearance: f64,
+    /// The largest root-mean-square departure of a decimated region from the extracted
+    /// surface (mm): where a surface needs more vertices to stay this close, it keeps them.
+    pub max_error: f64,
     pub gmsh: GmshOptions,
 }
 
@@ -30,6 +33,7 @@ impl Default for MeshOptions {
             vertices: 700,
             min_component: 50.0,
             clearance: 0.3,
+            max_error: f64::INFINITY,
             gmsh: GmshOptions::default(),
         }
     }
@@ -94,7 +98,7 @@ pub fn mesh_parts(
         .iter()
         .map(|p| {
             let target = if std::ptr::eq(p, outer) { options.vertices } else { (density * p.area()).round() as usize };
-            let mut s = decimate(p, target.max(20));
+            let mut s = decimate(p, target.max(20), options.max_error);
             improve(&mut s, 5);
             s
         })

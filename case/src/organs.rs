@@ -11,7 +11,8 @@ use crate::surface::TriSurface;
 
 #[derive(Clone, Debug)]
 pub struct OrganOptions {
-    /// The fine grid the walls are cut on (mm): a fraction of the thinnest wall.
+    /// The fine grid the walls are cut on (mm): half the thinnest wall. (At 0.4 mm the
+    /// phantom's vaginal lumen still crosses its wall at the introitus after separation.)
     pub spacing: f64,
     pub smoothing: usize,
     pub bladder_wall: f64,
@@ -29,7 +30,7 @@ pub struct OrganOptions {
 impl Default for OrganOptions {
     fn default() -> Self {
         OrganOptions {
-            spacing: 0.4,
+            spacing: 0.5,
             smoothing: 10,
             bladder_wall: 2.0,
             organ_gap: 1.0,
@@ -96,7 +97,7 @@ pub fn cavity(map: &LabelMap, labels: &[u16], o: &OrganOptions) -> Result<TriSur
     let outer = field.surfaces(o.smoothing).into_iter().next().filter(|s| s.volume() > 0.0).ok_or_else(|| {
         MeshingError::Bad { what: "abdomino-pelvic cavity".into(), problem: "encloses no volume".into() }
     })?;
-    let mut s = decimate(&outer, o.cavity_vertices);
+    let mut s = decimate(&outer, o.cavity_vertices, f64::INFINITY);
     improve(&mut s, 5);
     Ok(s)
 }
@@ -112,7 +113,7 @@ mod tests {
     fn the_phantom_organs_mesh_hollow() {
         let a = Anatomy::new(65.0, 1.0, Vector3::new(30.0, 22.0, 24.0));
         let map = a.labels(&diagnostic_grid(Vector3::new(0.0, -22.0, 0.0)));
-        let o = OrganOptions { spacing: 0.5, ..OrganOptions::default() };
+        let o = OrganOptions::default();
         let (vagina, uterus) = a.centrelines();
         let vu = VaginaUterus { vagina, uterus, wall: 1.0, canal_radius: 1.5, canal_length: 40.0 };
         let m = vagina_uterus(&map, 1, &vu, &o).unwrap();

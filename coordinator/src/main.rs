@@ -227,6 +227,13 @@ enum Bench {
     },
     /// The FEM validation problems (sphere, cantilever, contact) as tables.
     Validate,
+    /// The phantom's organs from label map to tetrahedral mesh (Gmsh needed): resolution,
+    /// element quality and time per organ; ends with one JSON line.
+    Mesh {
+        /// The uterine canal's length (mm), the tandem's.
+        #[arg(long, default_value_t = 40.0)]
+        canal: f64,
+    },
     /// One evaluation's objectives: both organs voxelised on the full planning grid and
     /// scored by Dice, median wall time; ends with one JSON line.
     Dice {
@@ -311,6 +318,32 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{m}: {} of {} runs failed", failed(m), total(m));
             }
             println!("{}", serde_json::json!({ "bench": "stability", "predictions": predictions, "out": out }));
+            Ok(())
+        }
+        Command::Bench(Bench::Mesh { canal }) => {
+            if !(canal.is_finite() && canal > 0.0) {
+                anyhow::bail!("--canal: a positive length in mm, got {canal}");
+            }
+            let f = bench::mesh::run(canal)?;
+            println!("organ          nodes   tets  min dihedral  under 10 deg  volume mm^3  lumen mm^3  seconds");
+            for r in &f.rows {
+                println!(
+                    "{:<13}  {:>5}  {:>5}  {:>12.1}  {:>12}  {:>11.0}  {:>10.0}  {:>7.2}",
+                    r.organ,
+                    r.nodes,
+                    r.tets,
+                    r.min_dihedral,
+                    r.below_10_degrees,
+                    r.volume,
+                    r.lumen.unwrap_or(0.0),
+                    r.seconds
+                );
+            }
+            println!(
+                "cavity wall: {} vertices in {:.2} s; {} crossing triangle pairs; {:.2} s in all",
+                f.cavity_vertices, f.cavity_seconds, f.crossings, f.total_seconds
+            );
+            println!("{}", serde_json::json!({ "bench": "mesh", "figures": f }));
             Ok(())
         }
         Command::Bench(Bench::Dice { repeats }) => {

@@ -2,6 +2,7 @@
 
 pub mod coordinator;
 pub mod dice;
+pub mod mesh;
 pub mod optimizer;
 pub mod sim;
 pub mod stability;
