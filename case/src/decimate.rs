@@ -22,12 +22,7 @@ pub fn decimate(surface: &TriSurface, target: usize, max_error: f64) -> TriSurfa
         for &f in around {
             for &b in &m.faces[f as usize] {
                 // Each edge once (from its lower end, and from one of its two triangles).
-                if (b as usize) > a
-                    && m.faces[f as usize]
-                        .windows(2)
-                        .chain([[m.faces[f as usize][2], m.faces[f as usize][0]].as_slice()])
-                        .any(|w| w == [a as u32, b])
-                {
+                if (b as usize) > a && runs(&m.faces[f as usize], a as u32, b) {
                     first.push(m.entry(a as u32, b));
                 }
             }
@@ -91,6 +86,11 @@ pub fn improve(surface: &mut TriSurface, rounds: usize) {
     flip_edges(surface);
 }
 
+/// Whether triangle `t` runs along its edge from `a` to `b` (rather than from `b` to `a`).
+fn runs(t: &[u32; 3], a: u32, b: u32) -> bool {
+    (0..3).any(|k| t[k] == a && t[(k + 1) % 3] == b)
+}
+
 fn flip_edges(s: &mut TriSurface) {
     use std::collections::HashMap;
     let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
@@ -139,9 +139,7 @@ fn flip_edges(s: &mut TriSurface) {
             continue;
         }
         // Orient the new pair like the old: f1 runs a -> b, so the quad is a, d, b, c.
-        let forward =
-            s.triangles[f1].windows(2).any(|w| w == [a, b]) || s.triangles[f1][2] == a && s.triangles[f1][0] == b;
-        let (a, b) = if forward { (a, b) } else { (b, a) };
+        let (a, b) = if runs(&s.triangles[f1], a, b) { (a, b) } else { (b, a) };
         let (new1, new2) = ([a, d, c], [d, b, c]);
         if normal(p(a), p(d), p(c)).dot(&n1) <= 0.0 || normal(p(d), p(b), p(c)).dot(&n1) <= 0.0 {
             continue;

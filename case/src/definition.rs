@@ -2,6 +2,7 @@
 //! them), read and checked as a whole before anything is prepared from it. Every problem
 //! names the file at fault; nothing is written here.
 
+use crate::file::{FileError, error};
 use crate::grid::{Convention, LabelMap};
 use crate::surface::TriSurface;
 use crate::transform::{check_rigid, read_itk};
@@ -78,28 +79,14 @@ pub struct Case {
     pub applicator: TriSurface,
 }
 
-#[derive(Debug, thiserror::Error)]
-#[error("{}: {problem}", path.display())]
-pub struct CaseError {
-    pub path: PathBuf,
-    pub problem: String,
-}
-
-fn error(path: &Path, problem: impl Into<String>) -> CaseError {
-    CaseError { path: path.to_owned(), problem: problem.into() }
-}
-
 impl Case {
     /// Reads `dir/case.toml` and everything it names.
-    pub fn read(dir: &Path) -> Result<Case, CaseError> {
+    pub fn read(dir: &Path) -> Result<Case, FileError> {
         let toml_path = dir.join("case.toml");
         let text = std::fs::read_to_string(&toml_path).map_err(|e| error(&toml_path, e.to_string()))?;
         let file: CaseFile = toml::from_str(&text).map_err(|e| error(&toml_path, e.to_string()))?;
         let at = |p: &Path| dir.join(p);
-        let nifti = |p: &Path| {
-            crate::nifti::read_labels(&at(p), file.convention)
-                .map_err(|e| CaseError { path: e.path, problem: e.problem })
-        };
+        let nifti = |p: &Path| crate::nifti::read_labels(&at(p), file.convention);
         let diagnostic = nifti(&file.diagnostic)?;
         let planning = nifti(&file.planning)?;
         let l = file.labels;
@@ -127,8 +114,7 @@ impl Case {
             _ => return Err(error(&toml_path, "[transform] needs exactly one of `matrix` and `file`")),
         };
         let applicator_path = at(&file.applicator.surface);
-        let applicator =
-            crate::surface_file::read(&applicator_path).map_err(|e| CaseError { path: e.path, problem: e.problem })?;
+        let applicator = crate::surface_file::read(&applicator_path)?;
         applicator.check().map_err(|e| error(&applicator_path, format!("the applicator surface is {e}")))?;
         let a = &file.applicator;
         let points = [a.tandem_tip, a.tandem_base, a.stem].into_iter().chain(file.centreline.vagina.iter().copied());

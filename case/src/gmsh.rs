@@ -5,8 +5,8 @@
 //! as discrete surfaces and fills the region between them with its HXT Delaunay algorithm
 //! and optimiser, single-threaded so that a case always gives the same mesh. The boundary
 //! vertices are kept as given. Measured here: on thick solids HXT's worst dihedral angle is
-//! 14-22 degrees; on a 1 mm wall with the study's ~4 mm triangles it is about 8 degrees,
-//! the geometry's own limit (prisms through the same wall do no better).
+//! 12-22 degrees; on a 1 mm wall with the study's ~4 mm triangles it is about 8 degrees
+//! (prisms through the same wall reach 7).
 
 use crate::surface::TriSurface;
 use brachyfit_fem::mesh::TetMesh;

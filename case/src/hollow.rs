@@ -108,16 +108,13 @@ pub fn shell(distance: &Field, wall: f64) -> Field {
     Field { values, ..distance.clone() }
 }
 
-/// Distance from `x` to a polyline, and the index of the nearest segment.
-pub fn to_polyline(x: &V, line: &[V]) -> (f64, usize) {
-    let mut best = (f64::INFINITY, 0);
-    for (k, w) in line.windows(2).enumerate() {
+/// Distance from `x` to a polyline.
+pub fn to_polyline(x: &V, line: &[V]) -> f64 {
+    let mut best = f64::INFINITY;
+    for w in line.windows(2) {
         let d = w[1] - w[0];
         let s = ((x - w[0]).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
-        let dist = (x - (w[0] + d * s)).norm();
-        if dist < best.0 {
-            best = (dist, k);
-        }
+        best = best.min((x - (w[0] + d * s)).norm());
     }
     best
 }
@@ -173,10 +170,10 @@ impl VaginaUterus {
         for (g, &d) in distance.values.iter().enumerate() {
             let x = distance.position(g);
             // The vaginal lumen: inside the wall, on the vagina's side of the os.
-            let (to_vagina, _) = to_polyline(&x, &self.vagina);
-            let (to_uterus, _) = to_polyline(&x, &self.uterus);
+            let to_vagina = to_polyline(&x, &self.vagina);
+            let to_uterus = to_polyline(&x, &self.uterus);
             let vaginal = if to_vagina < to_uterus { d - wall } else { f32::NEG_INFINITY };
-            let canal_field = (self.canal_radius - to_polyline(&x, &canal).0) as f32;
+            let canal_field = (self.canal_radius - to_polyline(&x, &canal)) as f32;
             let lumen = vaginal.max(canal_field);
             values.push(d.min(-lumen));
         }

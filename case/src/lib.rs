@@ -10,6 +10,7 @@ pub mod decimate;
 pub mod definition;
 pub mod dice;
 pub mod distance;
+pub mod file;
 pub mod gmsh;
 pub mod grid;
 pub mod hollow;

@@ -3,26 +3,14 @@
 //! The voxel-to-world affine is read as nibabel reads it: the sform when its code is set,
 //! else the qform; a file with neither has no stated orientation and is refused rather than
 //! guessed (tools disagree on the fallback). Written files carry both, equal, so ITK (which
-//! may prefer the qform) and nibabel agree on them. Files are written under a temporary name
-//! and renamed, so a failed write leaves nothing behind.
+//! may prefer the qform) and nibabel agree on them.
 
+use crate::file::{FileError, error, write_atomically};
 use crate::grid::{Convention, Grid, LabelMap};
 use ::nifti::writer::WriterOptions;
 use ::nifti::{NiftiHeader, NiftiObject, NiftiType, ReaderOptions};
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
-use std::path::{Path, PathBuf};
-
-/// A NIfTI file that could not be read or written: the file and what is wrong with it.
-#[derive(Debug, thiserror::Error)]
-#[error("{}: {problem}", path.display())]
-pub struct ImageError {
-    pub path: PathBuf,
-    pub problem: String,
-}
-
-fn error(path: &Path, problem: impl Into<String>) -> ImageError {
-    ImageError { path: path.to_owned(), problem: problem.into() }
-}
+use std::path::Path;
 
 fn describe(e: ::nifti::NiftiError) -> String {
     match e {
@@ -72,7 +60,7 @@ pub fn header_affine(h: &NiftiHeader) -> Option<Matrix4<f64>> {
 
 /// Reads a label map into the world frame of `convention`. Labels must be non-negative
 /// integers below 65,536 (float files holding such values are accepted).
-pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, ImageError> {
+pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, FileError> {
     let object = ReaderOptions::new().read_file(path).map_err(|e| error(path, describe(e)))?;
     let header = object.header().clone();
     let dims = spatial_dims(&header).map_err(|p| error(path, p))?;
@@ -161,7 +149,7 @@ fn header_for(grid: &Grid, convention: Convention, description: &str) -> NiftiHe
 }
 
 /// Writes `labels` (uint8 when every label fits, else uint16) in `convention`'s world.
-pub fn write_labels(path: &Path, labels: &LabelMap, convention: Convention) -> Result<(), ImageError> {
+pub fn write_labels(path: &Path, labels: &LabelMap, convention: Convention) -> Result<(), FileError> {
     let [nx, ny, nz] = labels.grid.dims;
     let header = header_for(&labels.grid, convention, "brachyfit label map");
     let shape = (nx, ny, nz);
@@ -177,22 +165,12 @@ pub fn write_labels(path: &Path, labels: &LabelMap, convention: Convention) -> R
     }
 }
 
-/// Runs `write` on `path`'s name in a temporary sibling folder, then renames it into place.
-/// (The nifti writer rewrites extensions, so the temporary file keeps the exact name.)
-fn atomically(path: &Path, write: impl FnOnce(&Path) -> ::nifti::Result<()>) -> Result<(), ImageError> {
+fn atomically(path: &Path, write: impl FnOnce(&Path) -> ::nifti::Result<()>) -> Result<(), FileError> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
     if !name.ends_with(".nii") && !name.ends_with(".nii.gz") {
         return Err(error(path, "a NIfTI file's name must end in .nii or .nii.gz"));
     }
-    let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let folder = parent.join(format!(".brachyfit-partial-{}-{name}", std::process::id()));
-    let tmp = folder.join(name);
-    let result = std::fs::create_dir_all(&folder)
-        .map_err(|e| format!("could not write: {e}"))
-        .and_then(|_| write(&tmp).map_err(|e| format!("could not write: {}", describe(e))))
-        .and_then(|_| std::fs::rename(&tmp, path).map_err(|e| format!("could not write: {e}")));
-    let _ = std::fs::remove_dir_all(&folder);
-    result.map_err(|p| error(path, p))
+    write_atomically(path, |tmp| write(tmp).map_err(describe))
 }
 
 #[cfg(test)]

@@ -2,23 +2,13 @@
 //! (binary or ASCII) or Wavefront OBJ. STL is a triangle soup; its corners are welded by
 //! exact coordinates (stl_io does), so a watertight export reads as a closed surface.
 
+use crate::file::{FileError, error, write_atomically};
 use crate::surface::TriSurface;
 use nalgebra::Vector3;
-use std::path::{Path, PathBuf};
-
-#[derive(Debug, thiserror::Error)]
-#[error("{}: {problem}", path.display())]
-pub struct SurfaceFileError {
-    pub path: PathBuf,
-    pub problem: String,
-}
-
-fn error(path: &Path, problem: impl Into<String>) -> SurfaceFileError {
-    SurfaceFileError { path: path.to_owned(), problem: problem.into() }
-}
+use std::path::Path;
 
 /// Reads an `.stl` or `.obj` surface (millimetres, the case's world frame).
-pub fn read(path: &Path) -> Result<TriSurface, SurfaceFileError> {
+pub fn read(path: &Path) -> Result<TriSurface, FileError> {
     let extension = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
     let surface = match extension.as_deref() {
         Some("stl") => {
@@ -52,8 +42,8 @@ pub fn read(path: &Path) -> Result<TriSurface, SurfaceFileError> {
     Ok(surface)
 }
 
-/// Writes a binary STL (under a temporary name, then renamed).
-pub fn write_stl(path: &Path, surface: &TriSurface) -> std::io::Result<()> {
+/// Writes a binary STL.
+pub fn write_stl(path: &Path, surface: &TriSurface) -> Result<(), FileError> {
     let triangles: Vec<stl_io::Triangle> = surface
         .triangles
         .iter()
@@ -64,14 +54,11 @@ pub fn write_stl(path: &Path, surface: &TriSurface) -> std::io::Result<()> {
             stl_io::Triangle { normal: v(n), vertices: [v(a), v(b), v(c)] }
         })
         .collect();
-    let tmp = path.with_extension(format!("stl.partial-{}", std::process::id()));
-    let result = std::fs::File::create(&tmp)
-        .and_then(|mut f| stl_io::write_stl(&mut f, triangles.iter()))
-        .and_then(|_| std::fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
+    write_atomically(path, |tmp| {
+        std::fs::File::create(tmp)
+            .and_then(|mut f| stl_io::write_stl(&mut f, triangles.iter()))
+            .map_err(|e| e.to_string())
+    })
 }
 
 #[cfg(test)]

@@ -44,11 +44,9 @@ pub fn to_string(mesh: &TetMesh, positions: Option<&[Vector3<f64>]>) -> String {
     s
 }
 
-/// Writes the file under a temporary name and renames it, so no half-written file is left.
-pub fn write(path: &Path, mesh: &TetMesh, positions: Option<&[Vector3<f64>]>) -> std::io::Result<()> {
-    let tmp = path.with_extension(format!("vtu.partial-{}", std::process::id()));
-    std::fs::write(&tmp, to_string(mesh, positions)).and_then(|_| std::fs::rename(&tmp, path)).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
+pub fn write(path: &Path, mesh: &TetMesh, positions: Option<&[Vector3<f64>]>) -> Result<(), crate::file::FileError> {
+    crate::file::write_atomically(path, |tmp| {
+        std::fs::write(tmp, to_string(mesh, positions)).map_err(|e| e.to_string())
     })
 }
 
