@@ -93,12 +93,12 @@ impl Anatomy {
     /// phantoms vary.
     pub fn new(uterus_length: f64, flexion: f64, bladder: V) -> Anatomy {
         // The vagina rises from the introitus up and back to the os at the origin.
-        let introitus = V::new(0.0, -14.0, -38.0);
+        let introitus = V::new(0.0, -24.0, -46.0);
         let os = V::new(0.0, 0.0, -12.0);
         let vagina = Tube {
             points: vec![introitus, (introitus + os) / 2.0, os],
-            lateral: vec![11.0, 14.0, 15.0],
-            depth: vec![5.5, 6.0, 7.0],
+            lateral: vec![12.0, 17.0, 24.0],
+            depth: vec![6.0, 7.0, 10.0],
             cap: [4.0, 6.0],
         };
         // The uterus leaves the os heading anteriorly and superiorly and flexes forward
@@ -122,8 +122,8 @@ impl Anatomy {
             uterus,
             bladder_centre,
             bladder_axes: bladder,
-            cavity_centre: V::new(0.0, -22.0, 0.0),
-            cavity_axes: V::new(62.0, 62.0, 58.0),
+            cavity_centre: V::new(0.0, -22.0, -8.0),
+            cavity_axes: V::new(62.0, 62.0, 62.0),
         }
     }
 
@@ -166,6 +166,10 @@ impl Anatomy {
     }
 }
 
+/// Where the phantoms' diagnostic scan is centred: the vagina's lower end inside it, above
+/// the cavity's cut edge, the fundus below the top.
+pub const SCAN_CENTRE: V = V::new(0.0, -22.0, -8.0);
+
 /// The study's diagnostic grid (288 x 288 x 24 voxels of 0.625 x 0.625 x 4 mm), centred on
 /// `centre`.
 pub fn diagnostic_grid(centre: V) -> Grid {
@@ -191,7 +195,7 @@ mod tests {
     #[test]
     fn the_organs_have_plausible_volumes_and_fit_the_diagnostic_scan() {
         let a = Anatomy::new(65.0, 1.0, V::new(30.0, 22.0, 24.0));
-        let grid = diagnostic_grid(V::new(0.0, -22.0, 0.0));
+        let grid = diagnostic_grid(SCAN_CENTRE);
         let m = a.labels(&grid);
         eprintln!(
             "vu {} bladder {} cavity {} bounds vu {:?} bl {:?}",

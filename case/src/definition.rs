@@ -55,6 +55,9 @@ pub struct ApplicatorEntry {
     pub tandem_base: [f64; 3],
     /// Where the stem starts, below the ovoids.
     pub stem: [f64; 3],
+    /// Each ovoid's axis (top, bottom), for spacers that cover the ovoids too.
+    #[serde(default)]
+    pub ovoids: Vec<[[f64; 3]; 2]>,
 }
 
 /// In the diagnostic frame.
@@ -117,7 +120,10 @@ impl Case {
         let applicator = crate::surface_file::read(&applicator_path)?;
         applicator.check().map_err(|e| error(&applicator_path, format!("the applicator surface is {e}")))?;
         let a = &file.applicator;
-        let points = [a.tandem_tip, a.tandem_base, a.stem].into_iter().chain(file.centreline.vagina.iter().copied());
+        let points = [a.tandem_tip, a.tandem_base, a.stem]
+            .into_iter()
+            .chain(a.ovoids.iter().flatten().copied())
+            .chain(file.centreline.vagina.iter().copied());
         if points.chain(file.centreline.uterus.iter().copied()).any(|p| !p.iter().all(|c| c.is_finite())) {
             return Err(error(&toml_path, "a point in [applicator] or [centreline] is not finite"));
         }

@@ -32,3 +32,55 @@ pub fn write_atomically(path: &Path, write: impl FnOnce(&Path) -> Result<(), Str
     let _ = std::fs::remove_dir_all(&folder);
     result.map_err(|p| error(path, format!("could not write: {p}")))
 }
+
+/// Runs `write` on a temporary sibling folder of `path`, then renames the folder into
+/// place: a folder of files that appears whole or not at all. `path` must not exist.
+pub fn write_folder_atomically<E: From<FileError>>(
+    path: &Path,
+    write: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+        return Err(error(path, "not a folder name").into());
+    };
+    if path.exists() {
+        return Err(error(path, "already exists; choose a new folder").into());
+    }
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let tmp = parent.join(format!(".brachyfit-partial-{}-{name}", std::process::id()));
+    let result = std::fs::create_dir_all(&tmp)
+        .map_err(|e| E::from(error(&tmp, e.to_string())))
+        .and_then(|_| write(&tmp))
+        .and_then(|_| {
+            std::fs::rename(&tmp, path).map_err(|e| E::from(error(path, format!("could not move into place: {e}"))))
+        });
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod folder_tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_appears_whole_or_not_at_all() {
+        let base = std::env::temp_dir().join(format!("brachyfit-folder-{}", std::process::id()));
+        std::fs::create_dir_all(&base).unwrap();
+        let out = base.join("case");
+        let failed = write_folder_atomically(&out, |tmp: &Path| -> Result<(), FileError> {
+            std::fs::write(tmp.join("one"), "1").unwrap();
+            Err(error(&tmp.join("two"), "disk full"))
+        });
+        assert!(failed.unwrap_err().to_string().contains("disk full"));
+        assert_eq!(std::fs::read_dir(&base).unwrap().count(), 0, "nothing left behind");
+        write_folder_atomically(&out, |tmp: &Path| -> Result<(), FileError> {
+            std::fs::write(tmp.join("one"), "1").map_err(|e| error(tmp, e.to_string()))
+        })
+        .unwrap();
+        assert_eq!(std::fs::read_to_string(out.join("one")).unwrap(), "1");
+        let again = write_folder_atomically(&out, |_: &Path| -> Result<(), FileError> { Ok(()) });
+        assert!(again.unwrap_err().to_string().contains("already exists"));
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+}

@@ -6,6 +6,8 @@
 //! optimiser, gRPC or the database.
 
 pub mod anatomy;
+pub mod applicator;
+pub mod bundle;
 pub mod decimate;
 pub mod definition;
 pub mod dice;
@@ -14,12 +16,16 @@ pub mod file;
 pub mod gmsh;
 pub mod grid;
 pub mod hollow;
+pub mod insertion;
 pub mod isosurface;
 pub mod meshing;
 pub mod nifti;
 pub mod organs;
+pub mod phantom;
+pub mod prepare;
 pub mod quality;
 pub mod separate;
+pub mod simulate;
 pub mod surface;
 pub mod surface_file;
 pub mod transform;

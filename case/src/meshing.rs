@@ -23,6 +23,10 @@ pub struct MeshOptions {
     /// The largest root-mean-square departure of a decimated region from the extracted
     /// surface (mm): where a surface needs more vertices to stay this close, it keeps them.
     pub max_error: f64,
+    /// The same bound for lumens, which the outer wall's vertex density would leave far
+    /// too coarse where they are narrow: a uterine canal of 1.5 mm radius decimated to the
+    /// wall's density keeps a handful of vertices around, a tube half as wide.
+    pub lumen_max_error: f64,
     pub gmsh: GmshOptions,
 }
 
@@ -34,6 +38,7 @@ impl Default for MeshOptions {
             min_component: 50.0,
             clearance: 0.3,
             max_error: f64::INFINITY,
+            lumen_max_error: 0.5,
             gmsh: GmshOptions::default(),
         }
     }
@@ -97,8 +102,12 @@ pub fn mesh_parts(
     let mut boundary: Vec<TriSurface> = kept
         .iter()
         .map(|p| {
-            let target = if std::ptr::eq(p, outer) { options.vertices } else { (density * p.area()).round() as usize };
-            let mut s = decimate(p, target.max(20), options.max_error);
+            let (target, max_error) = if std::ptr::eq(p, outer) {
+                (options.vertices, options.max_error)
+            } else {
+                ((density * p.area()).round() as usize, options.max_error.min(options.lumen_max_error))
+            };
+            let mut s = decimate(p, target.max(20), max_error);
             improve(&mut s, 5);
             s
         })

@@ -85,7 +85,9 @@ pub fn bladder(
     }
     let tissue = shell(&signed_distance(&region), o.bladder_wall);
     let parts = tissue.surfaces(o.smoothing);
-    mesh_parts(parts, &[neighbour_wall], "bladder", &MeshOptions { vertices: o.bladder_vertices, ..o.mesh.clone() })
+    // The bladder's lumen is wide and smooth: the wall's density describes it.
+    let options = MeshOptions { vertices: o.bladder_vertices, lumen_max_error: f64::INFINITY, ..o.mesh.clone() };
+    mesh_parts(parts, &[neighbour_wall], "bladder", &options)
 }
 
 /// The cavity's wall: the outer boundary of everything it holds (`labels`, organs
@@ -105,14 +107,14 @@ pub fn cavity(map: &LabelMap, labels: &[u16], o: &OrganOptions) -> Result<TriSur
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::anatomy::{Anatomy, diagnostic_grid};
+    use crate::anatomy::{Anatomy, SCAN_CENTRE, diagnostic_grid};
     use nalgebra::Vector3;
 
     /// The phantom anatomy's organs mesh, hollow, at about the study's resolution.
     #[test]
     fn the_phantom_organs_mesh_hollow() {
         let a = Anatomy::new(65.0, 1.0, Vector3::new(30.0, 22.0, 24.0));
-        let map = a.labels(&diagnostic_grid(Vector3::new(0.0, -22.0, 0.0)));
+        let map = a.labels(&diagnostic_grid(SCAN_CENTRE));
         let o = OrganOptions::default();
         let (vagina, uterus) = a.centrelines();
         let vu = VaginaUterus { vagina, uterus, wall: 1.0, canal_radius: 1.5, canal_length: 40.0 };

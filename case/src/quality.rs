@@ -5,9 +5,9 @@
 use crate::surface::TriSurface;
 use brachyfit_fem::mesh::TetMesh;
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Quality {
     pub nodes: usize,
     pub tets: usize,

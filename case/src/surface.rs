@@ -211,6 +211,18 @@ impl TriSurface {
     }
 }
 
+/// A tetrahedral mesh's outer wall at `positions`: the boundary component enclosing the
+/// most (lumens enclose negative volumes), with the mesh's node numbering kept.
+pub fn outer_wall(mesh: &brachyfit_fem::mesh::TetMesh, positions: &[Vector3<f64>]) -> TriSurface {
+    let triangles = mesh
+        .surfaces()
+        .into_iter()
+        .max_by(|a, b| a.signed_volume.total_cmp(&b.signed_volume))
+        .map(|s| s.triangles)
+        .unwrap_or_default();
+    TriSurface { vertices: positions.to_vec(), triangles }
+}
+
 /// The number of separate fans in a vertex's link `(next, previous)` pairs.
 fn fans(fan: &[(u32, u32)]) -> usize {
     let next: HashMap<u32, u32> = fan.iter().copied().collect();

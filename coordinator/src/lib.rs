@@ -3,6 +3,7 @@
 
 pub mod auth;
 pub mod bench;
+pub mod cases;
 pub mod commit;
 pub mod daemon;
 pub mod dispatch;

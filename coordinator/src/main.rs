@@ -10,7 +10,7 @@ use clap::{Args, Parser, Subcommand};
 
 use brachyfit_common::benchmark::Kind;
 use brachyfit_common::problem::ProblemSpec;
-use brachyfit_coordinator::{bench, daemon};
+use brachyfit_coordinator::{bench, cases, daemon};
 
 #[derive(Parser)]
 #[command(
@@ -77,6 +77,26 @@ enum Command {
     Status {
         #[command(flatten)]
         remote: Remote,
+    },
+    /// Write a built-in synthetic patient as a case folder (docs/case.md).
+    Phantom {
+        /// patient1-venezia, patient1-utrecht, patient2-venezia or consistent.
+        #[arg(long, default_value = "patient1-venezia")]
+        case: String,
+        /// The case folder to create (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Turn a case folder into a scene bundle (docs/scene.md): meshes, insertion, targets.
+    Prepare {
+        #[arg(long)]
+        case: PathBuf,
+        /// The scene bundle file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the start state here: meshes (VTU), masks on the planning grid (NIfTI).
+        #[arg(long)]
+        export: Option<PathBuf>,
     },
     /// Write a run's evaluations or final front as CSV.
     Export {
@@ -414,6 +434,14 @@ fn run(cli: Cli) -> Result<()> {
             let status = runtime()?.block_on(daemon::status(&remote.get()))?;
             daemon::print_status(&status);
             Ok(())
+        }
+        Command::Phantom { case, out } => {
+            logging("warn");
+            cases::phantom(&case, &out)
+        }
+        Command::Prepare { case, out, export } => {
+            logging("warn");
+            cases::prepare(&case, &out, export.as_deref())
         }
         Command::Export { db, run, what, out } => runtime()?.block_on(daemon::export(&db, run, &what, &out)),
         Command::Bench(Bench::Optimizer { problem, dims, budget, seeds, front_out, population, clusters, threads }) => {

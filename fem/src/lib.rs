@@ -17,6 +17,7 @@ pub mod scene;
 pub mod sparse;
 pub mod statics;
 pub mod status;
+pub mod sweep;
 pub mod system;
 pub mod trust_region;
 pub mod validation;

@@ -2,7 +2,7 @@
 //! per organ: resolution, element quality and wall time (Gmsh included).
 
 use anyhow::Result;
-use brachyfit_case::anatomy::{Anatomy, diagnostic_grid};
+use brachyfit_case::anatomy::{Anatomy, SCAN_CENTRE, diagnostic_grid};
 use brachyfit_case::hollow::VaginaUterus;
 use brachyfit_case::organs::{OrganOptions, bladder, cavity, vagina_uterus};
 use brachyfit_case::separate::crossings;
@@ -36,7 +36,7 @@ pub struct Figures {
 pub fn run(canal_length: f64) -> Result<Figures> {
     let start = Instant::now();
     let a = Anatomy::new(65.0, 1.0, Vector3::new(30.0, 22.0, 24.0));
-    let map = a.labels(&diagnostic_grid(Vector3::new(0.0, -22.0, 0.0)));
+    let map = a.labels(&diagnostic_grid(SCAN_CENTRE));
     let o = OrganOptions::default();
     let (vagina, uterus) = a.centrelines();
     let vu = VaginaUterus { vagina, uterus, wall: 1.0, canal_radius: 1.5, canal_length };

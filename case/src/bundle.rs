@@ -1,0 +1,212 @@
+//! The scene bundle: everything an evaluation needs, prepared once from a case, in one file
+//! that workers load by its digest (the problem's identity). Format in `docs/scene.md`.
+//!
+//! The file is gzip-compressed JSON. The digest is the SHA-256 of the uncompressed JSON, so
+//! it names the content whatever the compression; JSON's floating-point numbers are written
+//! and read back exactly (shortest round-trip form), so a loaded scene is bit-identical to
+//! the prepared one.
+
+use crate::file::{FileError, error, write_atomically};
+use crate::grid::{Grid, LabelMap};
+use crate::quality::Quality;
+use brachyfit_fem::scene::Scene;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::io::{Read, Write};
+use std::path::Path;
+
+pub const FORMAT: &str = "brachyfit-scene/1";
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bundle {
+    pub format: String,
+    /// The case it was prepared from (its folder's name).
+    pub case: String,
+    /// The world frame of every coordinate here, as the case stated it.
+    pub convention: crate::grid::Convention,
+    /// The start state in the planning frame: bodies `vagina-uterus` then `bladder` (rest
+    /// shapes from the diagnostic scan, starts after the applicator's insertion, fixed
+    /// nodes), rigid surfaces `applicator` then `cavity`. Materials and loads hold the
+    /// insertion's generic values; an evaluation sets its own.
+    pub scene: Scene,
+    /// Where the four padding spheres sit, along the vagina's centreline.
+    pub padding: Vec<Vector3<f64>>,
+    pub targets: Targets,
+    pub report: Report,
+}
+
+/// The planning contours the objectives score against.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Targets {
+    pub grid: Grid,
+    pub vagina_uterus: u16,
+    pub bladder: u16,
+    /// The label map, run-length coded over voxels in NIfTI order (`i` fastest): (count, label).
+    pub runs: Vec<(u32, u16)>,
+}
+
+impl Targets {
+    pub fn new(map: &LabelMap, vagina_uterus: u16, bladder: u16) -> Targets {
+        let mut runs: Vec<(u32, u16)> = Vec::new();
+        for &l in &map.labels {
+            match runs.last_mut() {
+                Some((n, last)) if *last == l && *n < u32::MAX => *n += 1,
+                _ => runs.push((1, l)),
+            }
+        }
+        Targets { grid: map.grid.clone(), vagina_uterus, bladder, runs }
+    }
+
+    pub fn labels(&self) -> Result<LabelMap, String> {
+        let mut labels = Vec::with_capacity(self.grid.len());
+        for &(n, l) in &self.runs {
+            labels.extend(std::iter::repeat_n(l, n as usize));
+        }
+        if labels.len() != self.grid.len() {
+            return Err(format!("the target labels cover {} voxels of a {} voxel grid", labels.len(), self.grid.len()));
+        }
+        Ok(LabelMap { grid: self.grid.clone(), labels })
+    }
+}
+
+/// How the scene was made, for the record (no timings: the bundle is reproducible).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Report {
+    pub vagina_uterus: Quality,
+    pub bladder: Quality,
+    pub cavity_vertices: usize,
+    pub applicator_vertices: usize,
+    /// Stray components dropped from the contours: (vagina-uterus, bladder) count and mm^3.
+    pub dropped: [(usize, f64); 2],
+    pub fixed_nodes: [usize; 2],
+    pub spacers: usize,
+    pub insertion_steps: usize,
+    /// The smallest gap between an organ and the applicator after insertion (mm).
+    pub applicator_clearance: f64,
+    /// Dice of the start state against the targets (vagina-uterus, bladder).
+    pub start_dice: [f64; 2],
+}
+
+impl Bundle {
+    /// The canonical bytes (compact JSON), which the digest is taken over.
+    pub fn canonical_bytes(&self) -> Vec<u8> {
+        serde_json::to_vec(self).expect("a bundle always serialises")
+    }
+
+    pub fn digest(&self) -> String {
+        digest_of(&self.canonical_bytes())
+    }
+
+    /// Writes the bundle atomically; returns its digest.
+    pub fn write(&self, path: &Path) -> Result<String, FileError> {
+        let bytes = self.canonical_bytes();
+        write_atomically(path, |tmp| {
+            let file = std::fs::File::create(tmp).map_err(|e| e.to_string())?;
+            let mut gz = flate2::write::GzEncoder::new(file, flate2::Compression::new(6));
+            gz.write_all(&bytes).map_err(|e| e.to_string())?;
+            gz.finish().map_err(|e| e.to_string())?.sync_all().map_err(|e| e.to_string())
+        })?;
+        Ok(digest_of(&bytes))
+    }
+
+    /// Reads a bundle and its digest; with `expected`, refuses one whose digest differs.
+    pub fn read(path: &Path, expected: Option<&str>) -> Result<(Bundle, String), FileError> {
+        let file = std::fs::File::open(path).map_err(|e| error(path, e.to_string()))?;
+        let mut bytes = Vec::new();
+        flate2::read::GzDecoder::new(file)
+            .read_to_end(&mut bytes)
+            .map_err(|e| error(path, format!("not a scene bundle (gzip-compressed JSON): {e}")))?;
+        let digest = digest_of(&bytes);
+        if let Some(expected) = expected {
+            if digest != expected {
+                return Err(error(path, format!("scene digest is {digest}, expected {expected}")));
+            }
+        }
+        let bundle: Bundle =
+            serde_json::from_slice(&bytes).map_err(|e| error(path, format!("not a scene bundle: {e}")))?;
+        if bundle.format != FORMAT {
+            return Err(error(path, format!("scene format '{}', this brachyfit reads '{FORMAT}'", bundle.format)));
+        }
+        bundle.scene.validate().map_err(|e| error(path, format!("invalid scene: {e}")))?;
+        bundle.targets.labels().map_err(|e| error(path, e))?;
+        Ok((bundle, digest))
+    }
+}
+
+pub fn digest_of(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use brachyfit_fem::generate::Applicator;
+    use brachyfit_fem::generate::study_scene;
+
+    fn quality() -> Quality {
+        Quality {
+            nodes: 1,
+            tets: 1,
+            min_dihedral: 10.1,
+            max_dihedral: 150.3,
+            below_10_degrees: 0,
+            volume: 1.0 / 3.0,
+            boundary_volumes: vec![0.1],
+            problem: None,
+        }
+    }
+
+    #[test]
+    fn a_bundle_round_trips_bit_identically_and_its_digest_is_checked() {
+        let grid = Grid::axis_aligned([5, 4, 3], [0.5324, 0.5324, 4.0], Vector3::new(-1.1, 2.2, -3.3));
+        let mut map = LabelMap::new(grid);
+        for (n, l) in map.labels.iter_mut().enumerate() {
+            *l = [0, 0, 1, 2, 2, 0, 3][n % 7];
+        }
+        let b = Bundle {
+            format: FORMAT.into(),
+            case: "test".into(),
+            convention: crate::grid::Convention::Ras,
+            scene: study_scene(0.1, Applicator::Rod),
+            padding: vec![Vector3::new(0.1, 1.0 / 3.0, -2.0 / 7.0)],
+            targets: Targets::new(&map, 1, 2),
+            report: Report {
+                vagina_uterus: quality(),
+                bladder: quality(),
+                cavity_vertices: 3,
+                applicator_vertices: 4,
+                dropped: [(0, 0.0), (1, 2.5)],
+                fixed_nodes: [5, 6],
+                spacers: 7,
+                insertion_steps: 8,
+                applicator_clearance: 0.7,
+                start_dice: [0.81, 0.72],
+            },
+        };
+        let dir = std::env::temp_dir().join(format!("brachyfit-bundle-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("scene.bfs");
+        let digest = b.write(&path).unwrap();
+        let (read, d) = Bundle::read(&path, Some(&digest)).unwrap();
+        assert_eq!(d, digest);
+        assert_eq!(read.canonical_bytes(), b.canonical_bytes());
+        assert_eq!(read.targets.labels().unwrap(), map);
+        let bits = |s: &Scene| {
+            s.bodies
+                .iter()
+                .flat_map(|b| b.mesh.nodes.iter().flat_map(|x| x.iter().map(|c| c.to_bits())).collect::<Vec<_>>())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&read.scene), bits(&b.scene));
+        let wrong = Bundle::read(&path, Some("00")).unwrap_err().to_string();
+        assert!(wrong.contains("scene.bfs") && wrong.contains("expected 00"), "{wrong}");
+        std::fs::write(&path, b"not gzip").unwrap();
+        let bad = Bundle::read(&path, None).unwrap_err().to_string();
+        assert!(bad.contains("not a scene bundle"), "{bad}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,290 @@
+//! `brachyfit prepare`: a case becomes a scene, once. The organs are meshed from the
+//! diagnostic contours, moved into the planning frame, fixed at their inferior ends, opened
+//! by the applicator's insertion, and bundled with the planning contours they are scored
+//! against.
+
+use crate::bundle::{Bundle, FORMAT, Report, Targets};
+use crate::definition::Case;
+use crate::grid::LabelMap;
+use crate::hollow::{VaginaUterus, prefix};
+use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, spacers};
+use crate::meshing::{Meshed, MeshingError};
+use crate::organs::{OrganOptions, bladder, cavity, vagina_uterus};
+use crate::surface::TriSurface;
+use crate::transform::apply;
+use brachyfit_fem::material::{Material, Model};
+use brachyfit_fem::mesh::TetMesh;
+use brachyfit_fem::scene::{Body, ContactSettings, RigidSurface, Scene};
+use nalgebra::{Matrix4, Vector3};
+
+type V = Vector3<f64>;
+
+#[derive(Clone, Debug)]
+pub struct PrepareOptions {
+    pub organs: OrganOptions,
+    pub insertion: InsertionOptions,
+    /// The vaginal wall (mm) and the uterine canal's radius (mm; the tandem's).
+    pub vaginal_wall: f64,
+    pub canal_radius: f64,
+    /// The most inferior millimetres of the vagina-uterus and of the bladder, fixed in the
+    /// superior-inferior direction.
+    pub fixed: [f64; 2],
+    pub poisson_ratio: f64,
+    /// The study's generic lower-bound moduli for the insertion (N/mm^2): vagina-uterus,
+    /// bladder.
+    pub insertion_moduli: [f64; 2],
+    /// Where the padding spheres sit, as fractions of the vagina's centreline from the
+    /// introitus.
+    pub padding: [f64; 4],
+}
+
+impl Default for PrepareOptions {
+    fn default() -> Self {
+        PrepareOptions {
+            organs: OrganOptions::default(),
+            insertion: InsertionOptions::default(),
+            vaginal_wall: 1.0,
+            canal_radius: 1.5,
+            fixed: [20.0, 10.0],
+            poisson_ratio: 0.45,
+            insertion_moduli: [0.001, 0.05],
+            padding: [0.2, 0.4, 0.6, 0.8],
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PrepareError {
+    #[error(transparent)]
+    Meshing(#[from] MeshingError),
+    #[error(transparent)]
+    Insertion(#[from] InsertionError),
+    #[error("{0}")]
+    Bad(String),
+}
+
+/// The organs meshed in the diagnostic frame.
+pub struct Organs {
+    pub vagina_uterus: Meshed,
+    pub bladder: Meshed,
+    pub cavity: TriSurface,
+    pub lumen: VaginaUterus,
+}
+
+/// Which labels of a diagnostic map are which organ.
+#[derive(Clone, Copy, Debug)]
+pub struct OrganLabels {
+    pub vagina_uterus: u16,
+    pub bladder: u16,
+    pub cavity: u16,
+}
+
+pub fn mesh_organs(
+    map: &LabelMap,
+    labels: OrganLabels,
+    centrelines: (Vec<V>, Vec<V>),
+    tandem_length: f64,
+    o: &PrepareOptions,
+) -> Result<Organs, PrepareError> {
+    let lumen = VaginaUterus {
+        vagina: centrelines.0,
+        uterus: centrelines.1,
+        wall: o.vaginal_wall,
+        canal_radius: o.canal_radius,
+        canal_length: tandem_length,
+    };
+    let vu = vagina_uterus(map, labels.vagina_uterus, &lumen, &o.organs)?;
+    let bl = bladder(map, labels.bladder, labels.vagina_uterus, &vu.boundary[0], &o.organs)?;
+    let cav = cavity(map, &[labels.vagina_uterus, labels.bladder, labels.cavity], &o.organs)?;
+    Ok(Organs { vagina_uterus: vu, bladder: bl, cavity: cav, lumen })
+}
+
+/// The applicator in the planning frame, with the axes its spacers follow.
+pub struct Applicator<'a> {
+    pub surface: &'a TriSurface,
+    pub tandem_tip: V,
+    pub tandem_base: V,
+    pub stem: V,
+    pub ovoids: &'a [[V; 2]],
+}
+
+/// The start state, assembled and opened.
+pub struct Assembled {
+    pub scene: Scene,
+    pub padding: Vec<V>,
+    pub fixed_nodes: [usize; 2],
+    pub spacers: usize,
+    pub insertion_steps: usize,
+    pub insertion_seconds: f64,
+    pub clearance: f64,
+}
+
+fn moved(mesh: &TetMesh, m: &Matrix4<f64>) -> TetMesh {
+    TetMesh { nodes: mesh.nodes.iter().map(|x| apply(m, x)).collect(), tets: mesh.tets.clone() }
+}
+
+/// Bit 2 (z, superior-inferior) for the nodes within `height` of the lowest.
+fn fixed_base(mesh: &TetMesh, height: f64) -> Vec<u8> {
+    let low = mesh.nodes.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
+    mesh.nodes.iter().map(|x| if x.z < low + height { 0b100 } else { 0 }).collect()
+}
+
+fn canal_length(line: &[V]) -> f64 {
+    line.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
+/// Moves `organs` by `transform` (diagnostic to planning) and inserts `applicator`.
+pub fn assemble(
+    organs: &Organs,
+    transform: &Matrix4<f64>,
+    applicator: &Applicator,
+    o: &PrepareOptions,
+) -> Result<Assembled, PrepareError> {
+    let vu_mesh = moved(&organs.vagina_uterus.mesh, transform);
+    let bl_mesh = moved(&organs.bladder.mesh, transform);
+    let mut vu = Body::new(
+        "vagina-uterus",
+        vu_mesh.clone(),
+        Material::new(Model::Corotational, o.insertion_moduli[0], o.poisson_ratio),
+    );
+    vu.fixed = fixed_base(&vu_mesh, o.fixed[0]);
+    let mut bl =
+        Body::new("bladder", bl_mesh.clone(), Material::new(Model::NeoHookean, o.insertion_moduli[1], o.poisson_ratio));
+    bl.fixed = fixed_base(&bl_mesh, o.fixed[1]);
+    let fixed_nodes = [vu.fixed.iter().filter(|&&f| f != 0).count(), bl.fixed.iter().filter(|&&f| f != 0).count()];
+    let cavity = RigidSurface {
+        name: "cavity".into(),
+        vertices: organs.cavity.vertices.iter().map(|x| apply(transform, x)).collect(),
+        triangles: organs.cavity.triangles.clone(),
+    };
+    let scene =
+        Scene { bodies: vec![vu, bl], rigid: vec![cavity], contact: ContactSettings::default(), ..Default::default() };
+
+    // The spacers start on the cavities' centrelines in the planning frame: the tandem's
+    // on the uterine canal, the stem's and the ovoids' in the vagina below the os.
+    let to_planning = |line: &[V]| -> Vec<V> { line.iter().map(|x| apply(transform, x)).collect() };
+    let canal = to_planning(&organs.lumen.canal());
+    let down: Vec<V> = to_planning(&organs.lumen.vagina).into_iter().rev().collect();
+    let a = applicator;
+    let stem_length = (a.stem - a.tandem_base).norm();
+    let up = (a.tandem_base - a.stem).try_normalize(1e-9).unwrap_or_else(V::z);
+    let mut lines = vec![
+        // Short of the canal's closed end by its radius, where the decimated wall may be.
+        SpacerLine { from: prefix(&canal, canal_length(&canal) - o.canal_radius), to: [a.tandem_base, a.tandem_tip] },
+        SpacerLine { from: prefix(&down, stem_length), to: [a.tandem_base, a.stem] },
+    ];
+    for ovoid in a.ovoids {
+        let depth = (a.tandem_base - (ovoid[0] + ovoid[1]) / 2.0).dot(&up).max(0.0);
+        lines.push(SpacerLine { from: vec![at_length(&down, depth)], to: *ovoid });
+    }
+    let motions = spacers(&lines, &a.surface.vertices, &o.insertion);
+    let rigid = RigidSurface {
+        name: "applicator".into(),
+        vertices: a.surface.vertices.clone(),
+        triangles: a.surface.triangles.clone(),
+    };
+    let inserted = insert(&scene, &motions, &rigid, &o.insertion)?;
+    let mut scene = scene;
+    for (b, p) in scene.bodies.iter_mut().zip(&inserted.positions) {
+        b.start = Some(p.clone());
+    }
+    scene.rigid.insert(0, rigid);
+
+    // The padding spheres: on the vagina's centreline, carried by the lumen's opening (the
+    // mean displacement of the lumen's nodes around each point).
+    let vagina = to_planning(&organs.lumen.vagina);
+    let total = canal_length(&vagina);
+    let rest = &scene.bodies[0].mesh.nodes;
+    let start = &inserted.positions[0];
+    let lumen_nodes: Vec<usize> = {
+        let mut n: Vec<usize> = scene.bodies[0]
+            .mesh
+            .surfaces()
+            .iter()
+            .filter(|s| s.is_lumen())
+            .flat_map(|s| s.triangles.iter().flatten().map(|&i| i as usize).collect::<Vec<_>>())
+            .collect();
+        n.sort_unstable();
+        n.dedup();
+        n
+    };
+    let mut padding = Vec::new();
+    for f in o.padding {
+        let c = at_length(&vagina, f * total);
+        let near: Vec<usize> = lumen_nodes.iter().copied().filter(|&i| (rest[i] - c).norm() < 12.0).collect();
+        let shift = if near.is_empty() {
+            V::zeros()
+        } else {
+            near.iter().map(|&i| start[i] - rest[i]).sum::<V>() / near.len() as f64
+        };
+        padding.push(c + shift);
+    }
+    Ok(Assembled {
+        scene,
+        padding,
+        fixed_nodes,
+        spacers: inserted.spacers,
+        insertion_steps: inserted.sweep.steps,
+        insertion_seconds: inserted.sweep.seconds,
+        clearance: inserted.clearance,
+    })
+}
+
+/// What `prepare` reports beyond the bundle: timings.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Timings {
+    pub meshing_seconds: f64,
+    pub insertion_seconds: f64,
+    pub total_seconds: f64,
+}
+
+/// A case's scene bundle.
+pub fn prepare(case: &Case, o: &PrepareOptions) -> Result<(Bundle, Timings), PrepareError> {
+    let started = std::time::Instant::now();
+    let l = case.file.labels;
+    let labels = OrganLabels { vagina_uterus: l.vagina_uterus, bladder: l.bladder, cavity: l.cavity };
+    let line = |p: &[[f64; 3]]| p.iter().map(|&x| V::from(x)).collect::<Vec<V>>();
+    let centrelines = (line(&case.file.centreline.vagina), line(&case.file.centreline.uterus));
+    let organs = mesh_organs(&case.diagnostic, labels, centrelines, case.tandem_length(), o)?;
+    let meshing_seconds = started.elapsed().as_secs_f64();
+    let a = &case.file.applicator;
+    let ovoids: Vec<[V; 2]> = a.ovoids.iter().map(|s| [V::from(s[0]), V::from(s[1])]).collect();
+    let applicator = Applicator {
+        surface: &case.applicator,
+        tandem_tip: V::from(a.tandem_tip),
+        tandem_base: V::from(a.tandem_base),
+        stem: V::from(a.stem),
+        ovoids: &ovoids,
+    };
+    let assembled = assemble(&organs, &case.transform, &applicator, o)?;
+    let targets = Targets::new(&case.planning, l.vagina_uterus, l.bladder);
+    let starts: Vec<Vec<V>> = assembled.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
+    let start_dice = crate::simulate::dice(&assembled.scene, &starts, &targets).map_err(PrepareError::Bad)?;
+    let name = case.dir.canonicalize().ok().and_then(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()));
+    let bundle = Bundle {
+        format: FORMAT.into(),
+        case: name.unwrap_or_else(|| "case".into()),
+        convention: case.file.convention,
+        scene: assembled.scene,
+        padding: assembled.padding,
+        targets,
+        report: Report {
+            vagina_uterus: organs.vagina_uterus.quality.clone(),
+            bladder: organs.bladder.quality.clone(),
+            cavity_vertices: organs.cavity.vertices.len(),
+            applicator_vertices: case.applicator.vertices.len(),
+            dropped: [organs.vagina_uterus.dropped, organs.bladder.dropped],
+            fixed_nodes: assembled.fixed_nodes,
+            spacers: assembled.spacers,
+            insertion_steps: assembled.insertion_steps,
+            applicator_clearance: assembled.clearance,
+            start_dice,
+        },
+    };
+    let timings = Timings {
+        meshing_seconds,
+        insertion_seconds: assembled.insertion_seconds,
+        total_seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok((bundle, timings))
+}
