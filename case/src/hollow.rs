@@ -119,6 +119,11 @@ pub fn to_polyline(x: &V, line: &[V]) -> f64 {
     best
 }
 
+/// A polyline's length (mm).
+pub fn length(line: &[V]) -> f64 {
+    line.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
 /// The first `length` mm of a polyline.
 pub fn prefix(line: &[V], length: f64) -> Vec<V> {
     let Some(&first) = line.first() else { return Vec::new() };

@@ -9,6 +9,7 @@
 //! on each ovoid's axis. Each spacer's final radius is the distance to the farthest
 //! applicator vertex nearest to it, plus a margin.
 
+use crate::hollow::{length, prefix};
 use brachyfit_fem::scene::{Scene, Sphere};
 use brachyfit_fem::statics::classify;
 use brachyfit_fem::status::Status;
@@ -108,21 +109,9 @@ pub fn spacers(lines: &[SpacerLine], applicator: &[V], o: &InsertionOptions) -> 
         .collect()
 }
 
-fn length(line: &[V]) -> f64 {
-    line.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
-}
-
 /// The point at arc length `s` along `line` (clamped to its ends).
 pub fn at_length(line: &[V], s: f64) -> V {
-    let mut left = s.max(0.0);
-    for w in line.windows(2) {
-        let l = (w[1] - w[0]).norm();
-        if left <= l && l > 0.0 {
-            return w[0] + (w[1] - w[0]) * (left / l);
-        }
-        left -= l;
-    }
-    *line.last().expect("a centreline has points")
+    *prefix(line, s.max(0.0)).last().expect("a centreline has points")
 }
 
 /// The result: the bodies' positions with the applicator in, and how the sweep went.

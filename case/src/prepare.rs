@@ -6,7 +6,7 @@
 use crate::bundle::{Bundle, FORMAT, Report, Targets};
 use crate::definition::Case;
 use crate::grid::LabelMap;
-use crate::hollow::{VaginaUterus, prefix};
+use crate::hollow::{VaginaUterus, length, prefix};
 use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, spacers};
 use crate::meshing::{Meshed, MeshingError};
 use crate::organs::{OrganOptions, bladder, cavity, vagina_uterus};
@@ -129,10 +129,6 @@ fn fixed_base(mesh: &TetMesh, height: f64) -> Vec<u8> {
     mesh.nodes.iter().map(|x| if x.z < low + height { 0b100 } else { 0 }).collect()
 }
 
-fn canal_length(line: &[V]) -> f64 {
-    line.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
-}
-
 /// Moves `organs` by `transform` (diagnostic to planning) and inserts `applicator`.
 pub fn assemble(
     organs: &Organs,
@@ -170,7 +166,7 @@ pub fn assemble(
     let up = (a.tandem_base - a.stem).try_normalize(1e-9).unwrap_or_else(V::z);
     let mut lines = vec![
         // Short of the canal's closed end by its radius, where the decimated wall may be.
-        SpacerLine { from: prefix(&canal, canal_length(&canal) - o.canal_radius), to: [a.tandem_base, a.tandem_tip] },
+        SpacerLine { from: prefix(&canal, length(&canal) - o.canal_radius), to: [a.tandem_base, a.tandem_tip] },
         SpacerLine { from: prefix(&down, stem_length), to: [a.tandem_base, a.stem] },
     ];
     for ovoid in a.ovoids {
@@ -193,7 +189,7 @@ pub fn assemble(
     // The padding spheres: on the vagina's centreline, carried by the lumen's opening (the
     // mean displacement of the lumen's nodes around each point).
     let vagina = to_planning(&organs.lumen.vagina);
-    let total = canal_length(&vagina);
+    let total = length(&vagina);
     let rest = &scene.bodies[0].mesh.nodes;
     let start = &inserted.positions[0];
     let lumen_nodes: Vec<usize> = {
