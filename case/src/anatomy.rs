@@ -74,6 +74,9 @@ pub struct Anatomy {
     pub cavity_axes: V,
 }
 
+/// The cervix's heading at the os (radians from +z towards -y): anteverted.
+pub const UTERUS_HEADING: f64 = 0.55;
+
 /// A point on a circular arc in the sagittal plane: from `start`, heading `angle` (radians
 /// from +z towards -y, anterior), turning anteriorly by `bend` radians over `length` mm.
 fn arc(start: V, angle: f64, bend: f64, length: f64, samples: usize) -> Vec<V> {
@@ -92,19 +95,21 @@ impl Anatomy {
     /// radians, and a bladder of semi-axes `bladder` mm: the parameters the built-in
     /// phantoms vary.
     pub fn new(uterus_length: f64, flexion: f64, bladder: V) -> Anatomy {
-        // The vagina rises from the introitus up and back to the os at the origin.
-        let introitus = V::new(0.0, -24.0, -46.0);
-        let os = V::new(0.0, 0.0, -12.0);
+        // The vagina rises from the introitus to the os. It is nearly vertical so that a
+        // tandem at the study's 30 degrees from its stem can follow the anteverted canal
+        // without the insertion folding the 1 mm vaginal wall.
+        let introitus = V::new(0.0, 2.0, -51.0);
+        let os = V::new(0.0, 0.0, -18.0);
         let vagina = Tube {
             points: vec![introitus, (introitus + os) / 2.0, os],
-            lateral: vec![12.0, 17.0, 24.0],
-            depth: vec![6.0, 7.0, 10.0],
+            lateral: vec![12.0, 20.0, 27.0],
+            depth: vec![6.0, 8.0, 11.0],
             cap: [4.0, 6.0],
         };
         // The uterus leaves the os heading anteriorly and superiorly and flexes forward
         // over the bladder.
         let samples = 8;
-        let points = arc(os, 0.5, flexion, uterus_length, samples);
+        let points = arc(os, UTERUS_HEADING, flexion, uterus_length, samples);
         let profile = |s: f64, cervix: f64, body: f64| {
             // Cervix for the first third, widening into the body, rounded at the fundus.
             if s < 0.33 { cervix } else { cervix + (body - cervix) * ((s - 0.33) / 0.4).min(1.0) }
@@ -116,14 +121,15 @@ impl Anatomy {
             depth: u.iter().map(|&s| profile(s, 12.0, 15.0)).collect(),
             cap: [6.0, 14.0],
         };
-        let bladder_centre = V::new(0.0, -34.0 - bladder.y, -14.0 + 0.3 * bladder.z);
+        let bladder_centre = V::new(0.0, -26.0 - bladder.y, -20.0 + 0.3 * bladder.z);
         Anatomy {
             vagina,
             uterus,
             bladder_centre,
             bladder_axes: bladder,
-            cavity_centre: V::new(0.0, -22.0, -8.0),
-            cavity_axes: V::new(62.0, 62.0, 62.0),
+            // Room in front of the bladder to fill into.
+            cavity_centre: V::new(0.0, -28.0, -8.0),
+            cavity_axes: V::new(66.0, 70.0, 62.0),
         }
     }
 
@@ -168,7 +174,7 @@ impl Anatomy {
 
 /// Where the phantoms' diagnostic scan is centred: the vagina's lower end inside it, above
 /// the cavity's cut edge, the fundus below the top.
-pub const SCAN_CENTRE: V = V::new(0.0, -22.0, -8.0);
+pub const SCAN_CENTRE: V = V::new(0.0, -22.0, -10.0);
 
 /// The study's diagnostic grid (288 x 288 x 24 voxels of 0.625 x 0.625 x 4 mm), centred on
 /// `centre`.

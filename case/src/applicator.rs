@@ -11,6 +11,9 @@ use nalgebra::{Rotation3, Unit, Vector3};
 
 type V = Vector3<f64>;
 
+/// How far below the tandem's base the ovoids' tops sit (mm).
+const OVOID_DROP: f64 = 2.0;
+
 #[derive(Clone, Copy, Debug)]
 pub struct Design {
     /// Across an ovoid (mm): 26 and 22 for the study's Venezia placements, 20 for Utrecht.
@@ -78,9 +81,11 @@ impl Design {
         let radius = self.ovoid_diameter / 2.0;
         let mut ovoids = Vec::new();
         for side in [-1.0, 1.0] {
-            // Beside the base, touching the tandem's stem, their tops level with the base.
-            let centre = base + lateral * (side * (radius + self.stem_radius + 0.5)) - up * (radius + 0.5 * self.cap);
-            let half = 0.15 * self.ovoid_diameter + 0.5 * self.cap;
+            // Beside the stem, touching it, their tops just below the tandem's base (the
+            // cervix sits on the tandem's flange between them).
+            let half = 0.05 * self.ovoid_diameter + 0.5 * self.cap;
+            let centre =
+                base + lateral * (side * (radius + self.stem_radius + 0.5)) - up * (radius + half + OVOID_DROP);
             let (top, bottom) = (centre + up * half, centre - up * half);
             add(&mut surface, capsule(bottom, top, radius, 24, 6, 2.5));
             ovoids.push([top, bottom]);

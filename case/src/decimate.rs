@@ -79,9 +79,21 @@ pub fn decimate(surface: &TriSurface, target: usize, max_error: f64) -> TriSurfa
 /// relaxation (each vertex towards its neighbours' centroid, within its tangent plane).
 /// Decimation leaves slivers that Gmsh would otherwise turn into flat tetrahedra.
 pub fn improve(surface: &mut TriSurface, rounds: usize) {
+    let before = surface.clone();
+    improve_with(surface, rounds, false);
+    // Where the surface folds sharply (the canal opening into the vaginal lumen), a
+    // vertex's averaged tangent plane is no tangent plane, and relaxing in it can pull the
+    // surface through itself. Then again, with such vertices held.
+    if !crate::separate::self_crossings(surface).is_empty() {
+        *surface = before;
+        improve_with(surface, rounds, true);
+    }
+}
+
+fn improve_with(surface: &mut TriSurface, rounds: usize, hold_creases: bool) {
     for _ in 0..rounds {
         flip_edges(surface);
-        relax(surface);
+        relax(surface, hold_creases);
     }
     flip_edges(surface);
 }
@@ -156,20 +168,39 @@ fn flip_edges(s: &mut TriSurface) {
     }
 }
 
-fn relax(s: &mut TriSurface) {
+fn relax(s: &mut TriSurface, hold_creases: bool) {
     let neighbours = s.neighbours();
     let mut normals = vec![Vector3::zeros(); s.vertices.len()];
-    for t in &s.triangles {
-        let n = normal(s.vertices[t[0] as usize], s.vertices[t[1] as usize], s.vertices[t[2] as usize]);
+    let faces: Vec<Vector3<f64>> = s
+        .triangles
+        .iter()
+        .map(|t| normal(s.vertices[t[0] as usize], s.vertices[t[1] as usize], s.vertices[t[2] as usize]))
+        .collect();
+    for (t, n) in s.triangles.iter().zip(&faces) {
         for &v in t {
             normals[v as usize] += n;
+        }
+    }
+    // Held creases: vertices with a well-shaped triangle facing over ~40 degrees away from
+    // their normal. (Decimation leaves folds in smooth regions too, which relaxation would
+    // undo; so this is the fallback, not the rule.)
+    let mut flat = vec![true; s.vertices.len()];
+    for (t, f) in s.triangles.iter().zip(&faces).filter(|_| hold_creases) {
+        if quality(s.vertices[t[0] as usize], s.vertices[t[1] as usize], s.vertices[t[2] as usize]) < 0.2 {
+            continue;
+        }
+        for &v in t {
+            let n = normals[v as usize];
+            if f.dot(&n) < 0.75 * f.norm() * n.norm() {
+                flat[v as usize] = false;
+            }
         }
     }
     let moved: Vec<Vector3<f64>> = (0..s.vertices.len())
         .map(|v| {
             let x = s.vertices[v];
             let (nb, n) = (&neighbours[v], normals[v].try_normalize(0.0));
-            let Some(n) = n.filter(|_| !nb.is_empty()) else { return x };
+            let Some(n) = n.filter(|_| !nb.is_empty() && flat[v]) else { return x };
             let centroid = nb.iter().map(|&u| s.vertices[u as usize]).sum::<Vector3<f64>>() / nb.len() as f64;
             let d = centroid - x;
             x + 0.5 * (d - n * n.dot(&d))
@@ -422,5 +453,25 @@ mod tests {
             );
             assert!(worst > 0.2, "{name}: worst triangle quality {worst}");
         }
+    }
+
+    #[test]
+    fn holding_creases_keeps_a_box_s_edges_and_faces_in_place() {
+        // A box: every vertex on an edge is on a crease; the others lie in a face's plane.
+        let block = brachyfit_fem::generate::block([4.0, 3.0, 2.0], [4, 3, 2]);
+        let triangles = block.surfaces().remove(0).triangles;
+        let mut s = TriSurface { vertices: block.nodes.clone(), triangles };
+        improve_with(&mut s, 5, true);
+        let on_bounds = |x: &Vector3<f64>| {
+            (0..3).filter(|&a| x[a].abs() < 1e-9 || (x[a] - [4.0, 3.0, 2.0][a]).abs() < 1e-9).count()
+        };
+        for (before, after) in block.nodes.iter().zip(&s.vertices) {
+            match on_bounds(before) {
+                0 => assert_eq!(before, after, "an unused vertex moved"),
+                1 => assert_eq!(on_bounds(after), 1, "{before:?} left its face for {after:?}"),
+                _ => assert!((before - after).norm() < 1e-12, "crease vertex {before:?} moved to {after:?}"),
+            }
+        }
+        assert!(crate::separate::self_crossings(&s).is_empty());
     }
 }

@@ -82,11 +82,13 @@ fn run(dir: &Path, surfaces: &[&TriSurface], what: &str, options: &GmshOptions) 
         let _ = writeln!(geo, "Mesh.MeshSizeMax = {h};");
     }
     std::fs::write(dir.join("solid.geo"), geo)?;
+    // Gmsh writes its errors to stderr, its progress to stdout: one log holds both.
+    let log = std::fs::File::create(dir.join("log"))?;
     let mut child = Command::new(&options.program)
         .current_dir(dir)
         .args(["-3", "-format", "msh22", "-o", "solid.msh", "solid.geo"])
-        .stdout(std::fs::File::create(dir.join("log"))?)
-        .stderr(std::process::Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
         .spawn()
         .map_err(|e| GmshError::Missing { program: options.program.display().to_string(), error: e.to_string() })?;
     let start = Instant::now();
@@ -105,7 +107,7 @@ fn run(dir: &Path, surfaces: &[&TriSurface], what: &str, options: &GmshOptions) 
     let errors: Vec<&str> = log.lines().filter(|l| l.starts_with("Error")).collect();
     // Gmsh writes a file even after some errors; its error lines are the judgement.
     if !status.success() || !errors.is_empty() || !dir.join("solid.msh").exists() {
-        let message = if errors.is_empty() { format!("exit status {status}") } else { errors.join("; ") };
+        let message = if errors.is_empty() { status.to_string() } else { errors.join("; ") };
         return Err(GmshError::Failed { what: what.into(), message });
     }
     let text = std::fs::read_to_string(dir.join("solid.msh"))?;

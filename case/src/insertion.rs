@@ -42,6 +42,10 @@ pub struct InsertionOptions {
     /// The contact distance while the spacers move (mm): wider than the simulation's, so
     /// the tissue is pushed from further ahead and each step can be longer.
     pub contact_distance: f64,
+    /// The volume ratio below which elements meet an inversion barrier while the spacers
+    /// move (`Material::inversion_barrier`). The decimated walls hold slivers that the
+    /// spacers would otherwise turn inside out; the start state is checked without it.
+    pub inversion_barrier: f64,
     pub sweep: SweepOptions,
 }
 
@@ -53,11 +57,12 @@ impl Default for InsertionOptions {
             start_radius: 0.05,
             overlap: 0.55,
             contact_distance: 1.5,
-            // The start state needs to be free of crossings, not an exact equilibrium:
-            // every evaluation solves its own from it.
+            inversion_barrier: 0.2,
+            // The start state needs to be free of crossings and inversions, not an exact
+            // equilibrium: it becomes the scene's rest state.
             sweep: SweepOptions {
                 tolerance_along: 1e-2,
-                newton: brachyfit_fem::newton::NewtonOptions { tolerance: 1e-4, ..Default::default() },
+                newton: brachyfit_fem::newton::NewtonOptions { tolerance: 1e-2, ..Default::default() },
                 ..SweepOptions::default()
             },
         }
@@ -136,6 +141,9 @@ pub fn insert(
 ) -> Result<Inserted, InsertionError> {
     let mut opening = scene.clone();
     opening.contact.distance = o.contact_distance;
+    for b in &mut opening.bodies {
+        b.material.inversion_barrier = o.inversion_barrier;
+    }
     let grown = |m: &Motion| m.from.radius.max((o.overlap * o.spacing).min(m.to.radius));
     let growing: Vec<Motion> = motions
         .iter()

@@ -130,6 +130,13 @@ pub fn mesh_parts(
             what: what.into(),
             problem: format!("boundary {k} after decimation: {e}"),
         })?;
+        // Gmsh would refuse it with a message about its own facets.
+        if let Some((t, u)) = crate::separate::self_crossings(b).first() {
+            return Err(MeshingError::Bad {
+                what: what.into(),
+                problem: format!("boundary {k} passes through itself after decimation (triangles {t} and {u})"),
+            });
+        }
     }
     let refs: Vec<&TriSurface> = boundary.iter().collect();
     let mesh = mesh_solid(&refs, what, &options.gmsh)?;

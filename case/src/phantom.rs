@@ -44,6 +44,8 @@ pub struct Phantom {
     pub field_of_view_shift: V,
     /// The cervix's size in the planning scan relative to the diagnostic (tumour regression).
     pub regression: f64,
+    /// The hidden parameters, but for the bladder's volume: `bladder_volume` here is the
+    /// fill (cm^3) above the prepared bladder's own lumen, which only meshing knows.
     pub truth: Params,
     /// The target is the optimised model's own (no regression, same meshes).
     pub consistent: bool,
@@ -76,7 +78,7 @@ pub fn phantoms() -> Vec<Phantom> {
                 vagina_uterus_modulus: 0.05,
                 padding: [0.0, 12.0, 18.0, 0.0],
                 bladder_modulus: 0.3,
-                bladder_volume: 110.0,
+                bladder_volume: 6.0,
             },
         ),
         p1(
@@ -88,14 +90,14 @@ pub fn phantoms() -> Vec<Phantom> {
                 vagina_uterus_modulus: 0.08,
                 padding: [8.0, 16.0, 14.0, 0.0],
                 bladder_modulus: 0.4,
-                bladder_volume: 140.0,
+                bladder_volume: 10.0,
             },
         ),
         Phantom {
             name: "patient2-venezia",
             description: "patient 2, Venezia applicator, 22 mm ovoids with cap, tandem 60 mm at 30 degrees",
             uterus_length: 72.0,
-            flexion: 0.8,
+            flexion: 0.9,
             bladder_axes: V::new(33.0, 24.0, 26.0),
             ovoid_diameter: 22.0,
             cap: 3.0,
@@ -108,7 +110,7 @@ pub fn phantoms() -> Vec<Phantom> {
                 vagina_uterus_modulus: 0.04,
                 padding: [0.0, 20.0, 10.0, 10.0],
                 bladder_modulus: 0.25,
-                bladder_volume: 160.0,
+                bladder_volume: 8.0,
             },
             consistent: false,
         },
@@ -122,16 +124,20 @@ pub fn phantoms() -> Vec<Phantom> {
                 "",
                 26.0,
                 Params {
-                    force: [0.0, 30.0, -50.0],
+                    force: [0.0, 10.0, -15.0],
                     vagina_uterus_modulus: 0.06,
-                    padding: [0.0, 10.0, 10.0, 0.0],
+                    padding: [0.0, 0.0, 0.0, 0.0],
                     bladder_modulus: 0.3,
-                    bladder_volume: 100.0,
+                    bladder_volume: 8.0,
                 },
             )
         },
     ]
 }
+
+/// How much of the misfit between the applicator's angle and the anatomy's is taken by
+/// the stem (turning the vagina) rather than the tandem (turning the uterus).
+const STEM_SHARE: f64 = 0.5;
 
 pub fn names() -> Vec<&'static str> {
     phantoms().iter().map(|p| p.name).collect()
@@ -175,15 +181,17 @@ impl Phantom {
         m
     }
 
-    /// The applicator's pose in the diagnostic frame: its base at the os, the
-    /// tandem along the chord of the canal over the tandem's length (so the tandem
-    /// straightens the flexed uterus), the stem 30 degrees behind it.
+    /// The applicator's pose in the diagnostic frame: its base at the os, and its stem
+    /// between the vaginal axis and the direction that puts the tandem along the chord of
+    /// the canal over the tandem's length. A rigid applicator fits neither exactly; the
+    /// insertion deforms both, as a real placement straightens the flexed uterus.
     fn pose(&self, anatomy: &Anatomy, design: &Design) -> Pose {
-        let os = anatomy.uterus.points[0];
-        let chord = crate::insertion::at_length(&anatomy.uterus.points, design.tandem_length) - os;
         // Headings from +z towards -y (anterior), in the sagittal plane.
-        let tandem = (-chord.y).atan2(chord.z);
-        let stem = tandem - design.tandem_angle.to_radians();
+        let heading = |d: V| (-d.y).atan2(d.z);
+        let os = anatomy.uterus.points[0];
+        let vagina = heading(os - anatomy.vagina.points[0]);
+        let chord = heading(crate::insertion::at_length(&anatomy.uterus.points, design.tandem_length) - os);
+        let stem = vagina + STEM_SHARE * (chord - design.tandem_angle.to_radians() - vagina);
         let up = V::new(0.0, -stem.sin(), stem.cos());
         let bend = V::new(0.0, -stem.cos(), -stem.sin());
         Pose { base: os, up, bend }
@@ -253,8 +261,11 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
         ovoids: &placed.ovoids,
     };
     let assembled = assemble(&organs, &transform, &applicator, &truth_options).map_err(prepare_error)?;
+    let lumen: f64 =
+        assembled.scene.bodies[1].mesh.surfaces().iter().filter(|s| s.is_lumen()).map(|s| -s.signed_volume).sum();
+    let truth = Params { bladder_volume: lumen / 1e3 + p.truth.bladder_volume, ..p.truth };
     let outcome =
-        simulate(&assembled.scene, &assembled.padding, &p.truth, &StaticOptions::default(), &SweepOptions::default())
+        simulate(&assembled.scene, &assembled.padding, &truth, &StaticOptions::default(), &SweepOptions::default())
             .map_err(|e| PhantomError::Simulation(p.name.into(), e.to_string()))?;
     if !outcome.status.is_converged() {
         return Err(PhantomError::Simulation(p.name.into(), outcome.status.to_string()));
@@ -284,7 +295,7 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
     }
     let planning_volumes = [planning.volume(1) / 1e3, planning.volume(2) / 1e3];
 
-    write_case(&p, out, &diagnostic, &planning, &transform, &placed, &anatomy)?;
+    write_case(&p, &truth, out, &diagnostic, &planning, &transform, &placed, &anatomy)?;
     Ok(Made {
         name: p.name.into(),
         planning_volumes,
@@ -293,8 +304,10 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
     })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn write_case(
     p: &Phantom,
+    truth: &Params,
     out: &Path,
     diagnostic: &LabelMap,
     planning: &LabelMap,
@@ -309,7 +322,7 @@ fn write_case(
         let toml = case_toml(p, transform, placed, anatomy);
         std::fs::write(tmp.join("case.toml"), toml).map_err(|e| error(&tmp.join("case.toml"), e.to_string()))?;
         if p.consistent {
-            let truth = toml::to_string(&p.truth).map_err(|e| error(&tmp.join("truth.toml"), e.to_string()))?;
+            let truth = toml::to_string(truth).map_err(|e| error(&tmp.join("truth.toml"), e.to_string()))?;
             let text = format!("# The parameters the planning contours were simulated at.\n{truth}");
             std::fs::write(tmp.join("truth.toml"), text).map_err(|e| error(&tmp.join("truth.toml"), e.to_string()))?;
         }

@@ -29,6 +29,18 @@ pub struct PrepareOptions {
     /// The most inferior millimetres of the vagina-uterus and of the bladder, fixed in the
     /// superior-inferior direction.
     pub fixed: [f64; 2],
+    /// Of those, the most inferior millimetres fixed in every direction: the introitus and
+    /// the bladder's neck, anchored in the pelvic floor. Fixed in the superior-inferior
+    /// direction only (the study's choice), an organ can slide and turn in the axial plane
+    /// held by nothing but contact, and a static solve crawls along that free motion: on
+    /// the consistent phantom a 14 N load did not converge in 77 s, and with this 3 mm
+    /// anchor converged in 17 s.
+    pub anchored: [f64; 2],
+    /// Elements meet an energy barrier below this volume ratio in every simulation of the
+    /// scene (`Material::inversion_barrier`): the same material above it, and no state
+    /// with an element turned inside out, which the study's solver could reach and had to
+    /// score as a failure.
+    pub inversion_barrier: f64,
     pub poisson_ratio: f64,
     /// The study's generic lower-bound moduli for the insertion (N/mm^2): vagina-uterus,
     /// bladder.
@@ -46,6 +58,8 @@ impl Default for PrepareOptions {
             vaginal_wall: 1.0,
             canal_radius: 1.5,
             fixed: [20.0, 10.0],
+            anchored: [3.0, 3.0],
+            inversion_barrier: 0.1,
             poisson_ratio: 0.45,
             insertion_moduli: [0.001, 0.05],
             padding: [0.2, 0.4, 0.6, 0.8],
@@ -123,10 +137,22 @@ fn moved(mesh: &TetMesh, m: &Matrix4<f64>) -> TetMesh {
     TetMesh { nodes: mesh.nodes.iter().map(|x| apply(m, x)).collect(), tets: mesh.tets.clone() }
 }
 
-/// Bit 2 (z, superior-inferior) for the nodes within `height` of the lowest.
-fn fixed_base(mesh: &TetMesh, height: f64) -> Vec<u8> {
+/// Bit 2 (z, superior-inferior) for the nodes within `height` of the lowest, all three
+/// bits within `anchored` of it.
+fn fixed_base(mesh: &TetMesh, height: f64, anchored: f64) -> Vec<u8> {
     let low = mesh.nodes.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
-    mesh.nodes.iter().map(|x| if x.z < low + height { 0b100 } else { 0 }).collect()
+    mesh.nodes
+        .iter()
+        .map(|x| {
+            if x.z < low + anchored {
+                0b111
+            } else if x.z < low + height {
+                0b100
+            } else {
+                0
+            }
+        })
+        .collect()
 }
 
 /// Moves `organs` by `transform` (diagnostic to planning) and inserts `applicator`.
@@ -143,10 +169,10 @@ pub fn assemble(
         vu_mesh.clone(),
         Material::new(Model::Corotational, o.insertion_moduli[0], o.poisson_ratio),
     );
-    vu.fixed = fixed_base(&vu_mesh, o.fixed[0]);
+    vu.fixed = fixed_base(&vu_mesh, o.fixed[0], o.anchored[0]);
     let mut bl =
         Body::new("bladder", bl_mesh.clone(), Material::new(Model::NeoHookean, o.insertion_moduli[1], o.poisson_ratio));
-    bl.fixed = fixed_base(&bl_mesh, o.fixed[1]);
+    bl.fixed = fixed_base(&bl_mesh, o.fixed[1], o.anchored[1]);
     let fixed_nodes = [vu.fixed.iter().filter(|&&f| f != 0).count(), bl.fixed.iter().filter(|&&f| f != 0).count()];
     let cavity = RigidSurface {
         name: "cavity".into(),
@@ -169,9 +195,14 @@ pub fn assemble(
         SpacerLine { from: prefix(&canal, length(&canal) - o.canal_radius), to: [a.tandem_base, a.tandem_tip] },
         SpacerLine { from: prefix(&down, stem_length), to: [a.tandem_base, a.stem] },
     ];
+    // An ovoid's spacers start at the heights they end at, so that they open the lumen
+    // sideways rather than drag its wall down along the vagina.
     for ovoid in a.ovoids {
-        let depth = (a.tandem_base - (ovoid[0] + ovoid[1]) / 2.0).dot(&up).max(0.0);
-        lines.push(SpacerLine { from: vec![at_length(&down, depth)], to: *ovoid });
+        let depth = |x: &V| (a.tandem_base - x).dot(&up).max(0.0);
+        lines.push(SpacerLine {
+            from: vec![at_length(&down, depth(&ovoid[0])), at_length(&down, depth(&ovoid[1]))],
+            to: *ovoid,
+        });
     }
     let motions = spacers(&lines, &a.surface.vertices, &o.insertion);
     let rigid = RigidSurface {
@@ -181,9 +212,6 @@ pub fn assemble(
     };
     let inserted = insert(&scene, &motions, &rigid, &o.insertion)?;
     let mut scene = scene;
-    for (b, p) in scene.bodies.iter_mut().zip(&inserted.positions) {
-        b.start = Some(p.clone());
-    }
     scene.rigid.insert(0, rigid);
 
     // The padding spheres: on the vagina's centreline, carried by the lumen's opening (the
@@ -214,6 +242,14 @@ pub fn assemble(
             near.iter().map(|&i| start[i] - rest[i]).sum::<V>() / near.len() as f64
         };
         padding.push(c + shift);
+    }
+    // The pre-deformed organs are the scene's rest state, as a mesh exported from the
+    // study's insertion and loaded for its optimisation would be: the insertion's generic
+    // parameters leave no stress for an evaluation's own parameters to inherit.
+    for (b, p) in scene.bodies.iter_mut().zip(&inserted.positions) {
+        b.mesh.nodes = p.clone();
+        b.start = None;
+        b.material.inversion_barrier = o.inversion_barrier;
     }
     Ok(Assembled {
         scene,

@@ -125,6 +125,16 @@ pub fn separate(fixed: &TriSurface, moving: &mut TriSurface, side: Side, clearan
 
 /// The pairs of triangles, one from each surface, that intersect.
 pub fn crossings(a: &TriSurface, b: &TriSurface) -> Vec<(usize, usize)> {
+    pairs_touching(a, b, false)
+}
+
+/// The pairs of triangles of one surface that intersect without sharing a vertex: where
+/// the surface passes through itself.
+pub fn self_crossings(s: &TriSurface) -> Vec<(usize, usize)> {
+    pairs_touching(s, s, true)
+}
+
+fn pairs_touching(a: &TriSurface, b: &TriSurface, same: bool) -> Vec<(usize, usize)> {
     let tri = |s: &TriSurface, t: &[u32; 3]| {
         let [x, y, z] = t.map(|v| pv(&s.vertices[v as usize]));
         Triangle::new(x, y, z)
@@ -145,6 +155,9 @@ pub fn crossings(a: &TriSurface, b: &TriSurface) -> Vec<(usize, usize)> {
             if (0..3).any(|k| lo[k] > hi2[k] || lo2[k] > hi[k]) {
                 continue;
             }
+            if same && (j <= i || a.triangles[i].iter().any(|v| b.triangles[j].contains(v))) {
+                continue;
+            }
             let (ta, tb) = (tri(a, &a.triangles[i]), tri(b, &b.triangles[j]));
             // GJK distance (parry has no triangle-triangle intersection test, and reports
             // that as an error rather than an answer).
@@ -162,6 +175,21 @@ pub fn crossings(a: &TriSurface, b: &TriSurface) -> Vec<(usize, usize)> {
 mod tests {
     use super::*;
     use crate::voxelize::tests::sphere;
+
+    #[test]
+    fn a_surface_through_itself_is_found_and_a_closed_sphere_is_not() {
+        let (v, t) = sphere(Vector3::zeros(), 10.0, 8);
+        let one = TriSurface { vertices: v.clone(), triangles: t.clone() };
+        assert!(self_crossings(&one).is_empty());
+        // Two overlapping spheres as one surface: their triangles cross where they meet.
+        let mut two = one.clone();
+        let n = v.len() as u32;
+        two.vertices.extend(v.iter().map(|x| x + Vector3::new(8.0, 0.0, 0.0)));
+        two.triangles.extend(t.iter().map(|f| f.map(|i| i + n)));
+        let found = self_crossings(&two);
+        assert!(!found.is_empty());
+        assert!(found.iter().all(|&(a, b)| (a < t.len()) != (b < t.len())), "{found:?}");
+    }
 
     #[test]
     fn a_lumen_poking_through_its_wall_is_pulled_back_inside() {

@@ -205,6 +205,13 @@ impl Elastic {
                 }
             }
         }
+        if m.inversion_barrier > 0.0 {
+            for t in 0..tet_count {
+                let (b, db, _) = m.barrier(js[t]);
+                report.energy += r.volume[t] * b;
+                pressure[t] += db;
+            }
+        }
         for t in 0..tet_count {
             let (psi, p_dev) = m.deviatoric_stress(&fs[t], svds.get(t));
             report.energy += r.volume[t] * psi;
@@ -221,10 +228,11 @@ impl Elastic {
             let volume = SigmaDerivatives::volume(&svd.sigma);
             let mut d = m.deviatoric(&svd.sigma);
             d.add_scaled(pressure[t], &volume);
+            let mut curvature_j = m.barrier(js[t]).2;
             if self.formulation == Formulation::Standard {
-                let (_, _, ddu) = m.volumetric(volume.psi);
-                d.hessian += ddu * volume.gradient * volume.gradient.transpose();
+                curvature_j += m.volumetric(volume.psi).2;
             }
+            d.hessian += curvature_j * volume.gradient * volume.gradient.transpose();
             let h = d.hessian_f(svd, *curvature == Curvature::Projected) * r.volume[t];
             let k12 = expand(&h, &g);
             for a in 0..4 {
@@ -326,9 +334,17 @@ mod tests {
     fn gradient_and_hessian_match_finite_differences() {
         let mesh = generate::block([2.0, 1.5, 1.0], [2, 2, 1]);
         for formulation in [Formulation::Standard, Formulation::NodalPressure] {
-            for model in [Model::Corotational, Model::NeoHookean] {
-                let e = Elastic::new(&mesh, Material::new(model, 10.0, 0.45), formulation);
+            for (model, barrier) in [(Model::Corotational, 0.0), (Model::NeoHookean, 0.0), (Model::Corotational, 0.99)]
+            {
+                // The barrier's volume ratio is set where the perturbed elements are, so
+                // that its terms are checked too.
+                let material = Material { inversion_barrier: barrier, ..Material::new(model, 10.0, 0.45) };
+                let e = Elastic::new(&mesh, material, formulation);
                 let x = perturbed(&mesh, 0.02);
+                if barrier > 0.0 {
+                    let r = e.evaluate(&x, None, None);
+                    assert!(r.min_volume_ratio < barrier, "{}", r.min_volume_ratio);
+                }
                 let mut grad = vec![Vector3::zeros(); x.len()];
                 let mut dense = Dense(BTreeMap::new());
                 e.evaluate(&x, Some(&mut grad), Some((&mut dense, 0, Curvature::Exact)));
@@ -363,6 +379,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_inversion_barrier_grows_without_bound_as_an_element_flattens() {
+        let mesh = generate::block([1.0, 1.0, 1.0], [1, 1, 1]);
+        let material = Material { inversion_barrier: 0.2, ..Material::new(Model::Corotational, 1.0, 0.45) };
+        let e = Elastic::new(&mesh, material, Formulation::Standard);
+        let squashed = |s: f64| -> f64 {
+            let x: Vec<Vector3<f64>> = mesh.nodes.iter().map(|p| Vector3::new(p.x, p.y, p.z * s)).collect();
+            e.evaluate(&x, None, None).energy
+        };
+        let plain = Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
+        let plain_squashed = |s: f64| -> f64 {
+            let x: Vec<Vector3<f64>> = mesh.nodes.iter().map(|p| Vector3::new(p.x, p.y, p.z * s)).collect();
+            plain.evaluate(&x, None, None).energy
+        };
+        // Above the threshold the barrier adds nothing; below it, ever more; at and past
+        // zero volume the state is refused.
+        assert_eq!(squashed(0.5), plain_squashed(0.5));
+        let (a, b, c) = (squashed(0.1) - plain_squashed(0.1), squashed(1e-3) - plain_squashed(1e-3), squashed(1e-6));
+        assert!(a > 0.0 && b > 10.0 * a && c > b, "{a} {b} {c}");
+        assert_eq!(squashed(0.0), f64::INFINITY);
+        assert_eq!(squashed(-0.1), f64::INFINITY);
     }
 
     #[test]

@@ -37,6 +37,13 @@ pub struct Material {
     pub poisson_ratio: f64,
     /// tonne/mm^3; soft tissue is about 1e-9.
     pub density: f64,
+    /// A volume ratio below which each tetrahedron meets an energy barrier that is infinite
+    /// at zero volume, so that no accepted state inverts an element (IPC's barrier, applied
+    /// to `J`); 0, the default, for none. Neither material model resists inversion by
+    /// itself; the applicator's insertion, which drags slivers of a 1 mm wall through
+    /// large rotations, needs this.
+    #[serde(default)]
+    pub inversion_barrier: f64,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -47,11 +54,13 @@ pub enum MaterialError {
     Poisson(f64),
     #[error("density must be positive and finite, got {0}")]
     Density(f64),
+    #[error("the inversion barrier's volume ratio must lie in [0, 1), got {0}")]
+    Barrier(f64),
 }
 
 impl Material {
     pub fn new(model: Model, youngs_modulus: f64, poisson_ratio: f64) -> Material {
-        Material { model, youngs_modulus, poisson_ratio, density: 1e-9 }
+        Material { model, youngs_modulus, poisson_ratio, density: 1e-9, inversion_barrier: 0.0 }
     }
 
     pub fn validate(&self) -> Result<(), MaterialError> {
@@ -63,6 +72,9 @@ impl Material {
         }
         if !(self.density.is_finite() && self.density > 0.0) {
             return Err(MaterialError::Density(self.density));
+        }
+        if !(0.0..1.0).contains(&self.inversion_barrier) {
+            return Err(MaterialError::Barrier(self.inversion_barrier));
         }
         Ok(())
     }
@@ -152,6 +164,21 @@ impl Material {
                 (psi, mu * f + c * cofactor(f))
             }
         }
+    }
+
+    /// `B(J)`, `B'(J)` and `B''(J)` of the inversion barrier's energy density: `kappa`
+    /// times `-(J - J0)^2 ln(J / J0)` below `J0`, twice continuously differentiable there,
+    /// infinite at and below zero volume.
+    pub fn barrier(&self, j: f64) -> (f64, f64, f64) {
+        let j0 = self.inversion_barrier;
+        if !(j < j0) {
+            return (0.0, 0.0, 0.0);
+        }
+        if !(j > 0.0) {
+            return (f64::INFINITY, 0.0, 0.0);
+        }
+        let (kappa, d, l) = (self.kappa(), j - j0, (j / j0).ln());
+        (-kappa * d * d * l, -kappa * (2.0 * d * l + d * d / j), -kappa * (2.0 * l + 4.0 * d / j - d * d / (j * j)))
     }
 
     /// `U(J)`, `U'(J)` and `U''(J)` of the volumetric energy density.
