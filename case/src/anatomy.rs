@@ -6,7 +6,7 @@
 //! cross-section, a cervix and an anteflexed uterus whose centreline the uterine canal
 //! follows, a bladder against the uterus and the vagina's anterior wall, and a cavity
 //! around them. World frame LPS (x to the patient's left, y posterior, z superior), mm, the
-//! origin near the external os.
+//! external os on the z axis.
 
 use crate::grid::{Grid, LabelMap};
 use nalgebra::Vector3;

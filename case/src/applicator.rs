@@ -81,8 +81,8 @@ impl Design {
         let radius = self.ovoid_diameter / 2.0;
         let mut ovoids = Vec::new();
         for side in [-1.0, 1.0] {
-            // Beside the stem, touching it, their tops just below the tandem's base (the
-            // cervix sits on the tandem's flange between them).
+            // Beside the stem, touching it, their tops just below the tandem's base: inside
+            // the vaginal vault, clear of the cervix.
             let half = 0.05 * self.ovoid_diameter + 0.5 * self.cap;
             let centre =
                 base + lateral * (side * (radius + self.stem_radius + 0.5)) - up * (radius + half + OVOID_DROP);
