@@ -27,9 +27,9 @@ pub struct Bundle {
     /// The world frame of every coordinate here, as the case stated it.
     pub convention: crate::grid::Convention,
     /// The start state in the planning frame: bodies `vagina-uterus` then `bladder` (rest
-    /// shapes from the diagnostic scan, starts after the applicator's insertion, fixed
-    /// nodes), rigid surfaces `applicator` then `cavity`. Materials and loads hold the
-    /// insertion's generic values; an evaluation sets its own.
+    /// shapes as the applicator's insertion left them, fixed nodes), rigid surfaces
+    /// `applicator` then `cavity`. Materials and loads hold the insertion's generic values;
+    /// an evaluation sets its own.
     pub scene: Scene,
     /// Where the four padding spheres sit, along the vagina's centreline.
     pub padding: Vec<Vector3<f64>>,
