@@ -7,6 +7,12 @@
 //! vertices are kept as given. Measured here: on thick solids HXT's worst dihedral angle is
 //! 12-22 degrees; on a 1 mm wall with the study's ~4 mm triangles it is about 8 degrees
 //! (prisms through the same wall reach 7).
+//!
+//! The optimiser works on tetrahedra below quality 0.35. At Gmsh's default 0.5 it spent
+//! 5.0 s of a 5.1 s run on the phantom's vagina-uterus, against 1.3 s at 0.35, for the same
+//! worst angle (3.4 degrees, set by slivers between boundary triangles it may not move) and
+//! 35 tetrahedra below 10 degrees either way. Gmsh's plain Delaunay (0.26 s) leaves 7.9
+//! degrees in a sphere that HXT meshes at 16.5.
 
 use crate::surface::TriSurface;
 use brachyfit_fem::mesh::TetMesh;
@@ -77,7 +83,7 @@ fn run(dir: &Path, surfaces: &[&TriSurface], what: &str, options: &GmshOptions) 
     let _ = writeln!(geo, "Volume(1) = {{{}}};", loops.join(", "));
     // SaveAll: the input surfaces carry physical tags, and MSH 2 would otherwise save only
     // the elements of physical groups.
-    geo += "Mesh.Algorithm3D = 10;\nMesh.Optimize = 1;\nMesh.OptimizeThreshold = 0.5;\nGeneral.NumThreads = 1;\nMesh.MaxNumThreads3D = 1;\nMesh.SaveAll = 1;\n";
+    geo += "Mesh.Algorithm3D = 10;\nMesh.Optimize = 1;\nMesh.OptimizeThreshold = 0.35;\nGeneral.NumThreads = 1;\nMesh.MaxNumThreads3D = 1;\nMesh.SaveAll = 1;\n";
     if let Some(h) = options.max_size {
         let _ = writeln!(geo, "Mesh.MeshSizeMax = {h};");
     }

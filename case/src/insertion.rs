@@ -10,6 +10,7 @@
 //! applicator vertex nearest to it, plus a margin.
 
 use crate::hollow::{length, prefix};
+use brachyfit_fem::material::Formulation;
 use brachyfit_fem::scene::{Scene, Sphere};
 use brachyfit_fem::statics::classify;
 use brachyfit_fem::status::Status;
@@ -46,6 +47,12 @@ pub struct InsertionOptions {
     /// move (`Material::inversion_barrier`). The decimated walls hold slivers that the
     /// spacers would otherwise turn inside out; the start state is checked without it.
     pub inversion_barrier: f64,
+    /// The element formulation while the spacers move. Plain P1 (`Standard`) locks towards
+    /// incompressibility, which only stiffens tissue at the insertion's lowest moduli a
+    /// little, and the insertion is mostly factorisations: on the consistent phantom its
+    /// one-ring matrix has 0.66 million factor entries against the nodal-pressure saddle
+    /// system's 2.0 million, and the insertion took 24 s instead of 42.
+    pub formulation: Formulation,
     pub sweep: SweepOptions,
 }
 
@@ -58,6 +65,7 @@ impl Default for InsertionOptions {
             overlap: 0.55,
             contact_distance: 1.5,
             inversion_barrier: 0.2,
+            formulation: Formulation::Standard,
             // The start state needs to be free of crossings and inversions, not an exact
             // equilibrium: it becomes the scene's rest state.
             sweep: SweepOptions {
@@ -74,9 +82,9 @@ pub enum InsertionError {
     #[error("applicator insertion: {0}")]
     Scene(#[from] brachyfit_fem::scene::SceneError),
     #[error(
-        "applicator insertion stopped {reached:.0}% of the way ({status}): the spacers cannot open the organ to the applicator's position"
+        "applicator insertion stopped {reached:.0}% of the way ({status}){at}: the spacers cannot open the organ to the applicator's position"
     )]
-    Stopped { reached: f64, status: Status },
+    Stopped { reached: f64, status: Status, at: String },
     #[error("applicator insertion: with the applicator in place the start state is not valid ({0})")]
     Start(Status),
 }
@@ -143,6 +151,7 @@ pub fn insert(
     opening.contact.distance = o.contact_distance;
     for b in &mut opening.bodies {
         b.material.inversion_barrier = o.inversion_barrier;
+        b.formulation = o.formulation;
     }
     let grown = |m: &Motion| m.from.radius.max((o.overlap * o.spacing).min(m.to.radius));
     let growing: Vec<Motion> = motions
@@ -158,7 +167,18 @@ pub fn insert(
         let s = sweep(&opening, &motions, &o.sweep)?;
         steps += s.steps;
         if !s.status.is_converged() {
-            return Err(InsertionError::Stopped { reached: 100.0 * (phase + 0.5 * s.reached), status: s.status });
+            let at = match s.limiting {
+                Some((k, c)) => format!(
+                    "; spacer {} of {} could not make room at ({:.1}, {:.1}, {:.1}) mm",
+                    k + 1,
+                    motions.len(),
+                    c.x,
+                    c.y,
+                    c.z
+                ),
+                None => String::new(),
+            };
+            return Err(InsertionError::Stopped { reached: 100.0 * (phase + 0.5 * s.reached), status: s.status, at });
         }
         positions.clear();
         let mut offset = 0;

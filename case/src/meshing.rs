@@ -78,6 +78,18 @@ pub fn mesh_parts(
     what: &str,
     options: &MeshOptions,
 ) -> Result<Meshed, MeshingError> {
+    mesh_decimated(decimate_parts(parts, what, options)?, apart_from, what, options)
+}
+
+/// A solid's boundary decimated (the outer wall, then lumens), not yet kept clear of its
+/// neighbours nor meshed: the part of meshing that needs no other organ, so that organs
+/// can be decimated side by side.
+pub struct Decimated {
+    boundary: Vec<TriSurface>,
+    dropped: (usize, f64),
+}
+
+pub fn decimate_parts(parts: Vec<TriSurface>, what: &str, options: &MeshOptions) -> Result<Decimated, MeshingError> {
     let (kept, stray): (Vec<TriSurface>, Vec<TriSurface>) =
         parts.into_iter().partition(|p| p.volume().abs() >= options.min_component);
     let dropped = (stray.len(), stray.iter().map(|p| p.volume().abs()).sum());
@@ -99,7 +111,7 @@ pub fn mesh_parts(
         });
     }
     let density = options.vertices as f64 / outer.area();
-    let mut boundary: Vec<TriSurface> = kept
+    let boundary: Vec<TriSurface> = kept
         .iter()
         .map(|p| {
             let (target, max_error) = if std::ptr::eq(p, outer) {
@@ -112,7 +124,20 @@ pub fn mesh_parts(
             s
         })
         .collect();
-    let (outer, lumens) = boundary.split_first_mut().expect("the outer wall was found above");
+    Ok(Decimated { boundary, dropped })
+}
+
+/// Meshes a decimated boundary, kept `options.clearance` clear of `apart_from`.
+pub fn mesh_decimated(
+    decimated: Decimated,
+    apart_from: &[&TriSurface],
+    what: &str,
+    options: &MeshOptions,
+) -> Result<Meshed, MeshingError> {
+    let Decimated { mut boundary, dropped } = decimated;
+    let (outer, lumens) = boundary
+        .split_first_mut()
+        .ok_or_else(|| MeshingError::Bad { what: what.into(), problem: "no part of it encloses a volume".into() })?;
     for (k, other) in apart_from.iter().enumerate() {
         separate(other, outer, Side::Outside, options.clearance).map_err(|p| MeshingError::Bad {
             what: what.into(),

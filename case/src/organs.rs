@@ -6,7 +6,7 @@ use crate::decimate::{decimate, improve};
 use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, shell, signed_distance};
 use crate::isosurface::{Field, IsoError};
-use crate::meshing::{MeshOptions, Meshed, MeshingError, mesh_parts};
+use crate::meshing::{Decimated, MeshOptions, Meshed, MeshingError, decimate_parts, mesh_decimated, mesh_parts};
 use crate::surface::TriSurface;
 
 #[derive(Clone, Debug)]
@@ -74,6 +74,17 @@ pub fn bladder(
     neighbour_wall: &TriSurface,
     o: &OrganOptions,
 ) -> Result<Meshed, MeshingError> {
+    mesh_decimated(bladder_boundary(map, label, neighbour, o)?, &[neighbour_wall], "bladder", &bladder_mesh(o))
+}
+
+/// The bladder's decimated boundary, before it is kept clear of its neighbour's wall (which
+/// it does not need yet, so the two organs can be decimated at once).
+pub fn bladder_boundary(
+    map: &LabelMap,
+    label: u16,
+    neighbour: u16,
+    o: &OrganOptions,
+) -> Result<Decimated, MeshingError> {
     // The contour less the neighbour grown by the gap, and the wall inside that: the
     // whole wall gives way, so it stays a closed shell around its lumen.
     let own = distance(map, label, o)?;
@@ -84,10 +95,13 @@ pub fn bladder(
         *r = r.min(-d - gap);
     }
     let tissue = shell(&signed_distance(&region), o.bladder_wall);
-    let parts = tissue.surfaces(o.smoothing);
+    decimate_parts(tissue.surfaces(o.smoothing), "bladder", &bladder_mesh(o))
+}
+
+/// The bladder's meshing options.
+pub fn bladder_mesh(o: &OrganOptions) -> MeshOptions {
     // The bladder's lumen is wide and smooth: the wall's density describes it.
-    let options = MeshOptions { vertices: o.bladder_vertices, lumen_max_error: f64::INFINITY, ..o.mesh.clone() };
-    mesh_parts(parts, &[neighbour_wall], "bladder", &options)
+    MeshOptions { vertices: o.bladder_vertices, lumen_max_error: f64::INFINITY, ..o.mesh.clone() }
 }
 
 /// The cavity's wall: the outer boundary of everything it holds (`labels`, organs

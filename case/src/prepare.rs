@@ -8,8 +8,8 @@ use crate::definition::Case;
 use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, length, prefix};
 use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, spacers};
-use crate::meshing::{Meshed, MeshingError};
-use crate::organs::{OrganOptions, bladder, cavity, vagina_uterus};
+use crate::meshing::{Meshed, MeshingError, mesh_decimated};
+use crate::organs::{OrganOptions, bladder_boundary, bladder_mesh, cavity, vagina_uterus};
 use crate::surface::TriSurface;
 use crate::transform::apply;
 use brachyfit_fem::material::{Material, Model};
@@ -107,10 +107,22 @@ pub fn mesh_organs(
         canal_radius: o.canal_radius,
         canal_length: tandem_length,
     };
-    let vu = vagina_uterus(map, labels.vagina_uterus, &lumen, &o.organs)?;
-    let bl = bladder(map, labels.bladder, labels.vagina_uterus, &vu.boundary[0], &o.organs)?;
-    let cav = cavity(map, &[labels.vagina_uterus, labels.bladder, labels.cavity], &o.organs)?;
-    Ok(Organs { vagina_uterus: vu, bladder: bl, cavity: cav, lumen })
+    // The bladder and the cavity are decimated beside the vagina-uterus (each alone is
+    // single-threaded and deterministic); only the bladder's last steps need its wall.
+    // Errors are reported in the order the organs are listed, whichever finished first.
+    let (vu, others) = std::thread::scope(|scope| {
+        let others = scope.spawn(|| {
+            let bl = bladder_boundary(map, labels.bladder, labels.vagina_uterus, &o.organs);
+            let cav = cavity(map, &[labels.vagina_uterus, labels.bladder, labels.cavity], &o.organs);
+            (bl, cav)
+        });
+        let vu = vagina_uterus(map, labels.vagina_uterus, &lumen, &o.organs);
+        (vu, others.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+    });
+    let vu = vu?;
+    let (bl, cav) = others;
+    let bl = mesh_decimated(bl?, &[&vu.boundary[0]], "bladder", &bladder_mesh(&o.organs))?;
+    Ok(Organs { vagina_uterus: vu, bladder: bl, cavity: cav?, lumen })
 }
 
 /// The applicator in the planning frame, with the axes its spacers follow.

@@ -81,7 +81,7 @@ enum Command {
     /// Write a built-in synthetic patient as a case folder (docs/case.md).
     Phantom {
         /// patient1-venezia, patient1-utrecht, patient2-venezia or consistent.
-        #[arg(long, default_value = "patient1-venezia")]
+        #[arg(long, default_value = "patient1-utrecht")]
         case: String,
         /// The case folder to create (must not exist).
         #[arg(long)]

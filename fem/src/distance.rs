@@ -195,6 +195,24 @@ pub fn segment_crosses_triangle(p: &V, q: &V, a: &V, b: &V, c: &V) -> bool {
     (0.0..=1.0).contains(&t)
 }
 
+/// The distance between segment `pq` and triangle `abc`: zero where they cross, else
+/// attained on an end of the segment or an edge of the triangle.
+pub fn segment_triangle(p: &V, q: &V, a: &V, b: &V, c: &V) -> f64 {
+    if segment_crosses_triangle(p, q, a, b, c) {
+        return 0.0;
+    }
+    let to_triangle = |x: &V| {
+        let w = point_triangle(x, a, b, c);
+        (x - (a * w[0] + b * w[1] + c * w[2])).norm()
+    };
+    let mut d = to_triangle(p).min(to_triangle(q));
+    for (e0, e1) in [(a, b), (b, c), (c, a)] {
+        let (s, t) = segment_segment(p, q, e0, e1);
+        d = d.min((p + (q - p) * s - (e0 + (e1 - e0) * t)).norm());
+    }
+    d
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -305,5 +323,23 @@ mod tests {
         assert!(segment_crosses_triangle(&V::new(0.2, 0.2, -1.0), &V::new(0.2, 0.2, 1.0), &a, &b, &c));
         assert!(!segment_crosses_triangle(&V::new(0.2, 0.2, 0.1), &V::new(0.2, 0.2, 1.0), &a, &b, &c));
         assert!(!segment_crosses_triangle(&V::new(0.8, 0.8, -1.0), &V::new(0.8, 0.8, 1.0), &a, &b, &c));
+    }
+
+    #[test]
+    fn segment_triangle_distance_agrees_with_sampling_the_segment() {
+        let (a, b, c) = (V::new(0.0, 0.0, 0.0), V::new(2.0, 0.1, 0.0), V::new(0.3, 1.5, 0.2));
+        for (p, q) in [
+            (V::new(0.5, 0.5, 1.0), V::new(0.6, 0.4, 2.0)),
+            (V::new(-1.0, 0.5, 0.5), V::new(3.0, 0.5, 0.5)),
+            (V::new(0.5, 0.5, -1.0), V::new(0.5, 0.5, 1.0)),
+            (V::new(-1.0, -1.0, 0.3), V::new(-2.0, 2.0, -0.3)),
+            (V::new(1.0, -0.5, -0.4), V::new(1.0, -0.5, 0.4)),
+        ] {
+            let d = segment_triangle(&p, &q, &a, &b, &c);
+            let sampled = (0..=40)
+                .map(|k| closest_on_triangle_by_sampling(&(p + (q - p) * (k as f64 / 40.0)), &a, &b, &c))
+                .fold(f64::INFINITY, f64::min);
+            assert!(d <= sampled + 1e-12 && sampled - d < 0.1, "{p:?} {q:?}: {d} vs {sampled}");
+        }
     }
 }

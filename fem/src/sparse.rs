@@ -343,12 +343,20 @@ impl Factorizer {
             };
             let symbolic = factorize_symbolic_cholesky(pattern.symbolic(), Side::Upper, ordering, params)
                 .map_err(|_| NotPositiveDefinite(0.0))?;
-            if reusable.is_none() {
+            let reused = reusable.is_some();
+            if !reused {
                 self.ordering = symbolic.perm().map(|p| {
                     let (fwd, inv) = p.arrays();
                     (fwd.to_vec(), inv.to_vec(), pattern.nonzeros())
                 });
             }
+            tracing::debug!(
+                n,
+                nonzeros = pattern.nonzeros(),
+                factor = symbolic.len_val(),
+                reused_ordering = reused,
+                "symbolic analysis"
+            );
             self.symbolic = Some((pattern.clone(), Arc::new(symbolic)));
             self.symbolic_analyses += 1;
             self.symbolic_time += started.elapsed();

@@ -4,12 +4,16 @@
 //! 100 s of dynamics).
 //!
 //! Moving a sphere is a jump of a fixed obstacle, which the barrier's line search cannot
-//! bound. The step is bounded instead by clearance: a point's distance to a sphere's surface
-//! changes by at most `|dc| + |dr|` when the centre moves by `dc` and the radius by `dr`, so
-//! a step that moves each sphere by less than its current clearance to every deformable
-//! triangle cannot cross one. Each step then re-solves equilibrium from the last.
+//! bound. Each step is checked instead: the tissue is carried on from the last equilibrium
+//! at its velocity along the sweep (the predictor that lets a sphere pushing tissue take
+//! long steps), as far as continuous collision detection allows with the spheres' centres
+//! moving along (at their radii at the step's start); then each sphere's swept path, its
+//! centre's segment at the larger radius, must keep `1 - fraction` of its clearance to
+//! every deformable triangle. A step that passes starts from a state free of crossings,
+//! and re-solves equilibrium from there. The first step of a sweep moves each sphere by at
+//! most `fraction` of its clearance, which always passes.
 
-use crate::distance::point_triangle;
+use crate::distance::{point_triangle, segment_triangle};
 use crate::newton::{End, NewtonOptions, Workspace, minimize};
 use crate::scene::{Scene, SceneError, Sphere};
 use crate::statics::classify;
@@ -29,13 +33,15 @@ pub struct Motion {
 
 #[derive(Clone, Copy, Debug)]
 pub struct SweepOptions {
-    /// The share of its clearance a sphere may move in one step (below 1).
+    /// The share of its clearance a sphere may use up in one step (below 1).
     pub fraction: f64,
     /// Steps before the sweep gives up (a sphere pinning tissue against a rigid wall makes
     /// its clearance, and so its steps, vanish).
     pub max_steps: usize,
     /// A failed equilibrium halves the step, down to `1 / 2^max_bisections` of it.
     pub max_bisections: u32,
+    /// The shortest step (a share of the whole path) before the sweep gives up.
+    pub min_step: f64,
     pub newton: NewtonOptions,
     /// The relative residual the steps before the last are solved to: they only carry the
     /// tissue along (the barrier keeps each one free of crossings however loosely it is
@@ -48,9 +54,10 @@ pub struct SweepOptions {
 impl Default for SweepOptions {
     fn default() -> Self {
         SweepOptions {
-            fraction: 0.5,
+            fraction: 0.9,
             max_steps: 400,
             max_bisections: 6,
+            min_step: 1e-6,
             newton: NewtonOptions::default(),
             tolerance_along: 1e-3,
             wall_clock: Duration::from_secs(600),
@@ -70,6 +77,9 @@ pub struct Swept {
     pub steps: usize,
     pub iterations: usize,
     pub seconds: f64,
+    /// The sphere (index into the motions) whose clearance set the last step, and its
+    /// centre then: where the tissue resisted, when the sweep stops short.
+    pub limiting: Option<(usize, V)>,
 }
 
 /// Sweeps `motions` through `scene` (whose own spheres are ignored), holding its loads.
@@ -121,15 +131,21 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
         steps,
         iterations: ws.stats.iterations,
         seconds: started.elapsed().as_secs_f64(),
+        limiting: None,
     };
     if let Some(status) = classify(&system, &x) {
         return Ok(end(status, x, t, steps, &ws));
     }
+    // The equilibrium before `x` and its `t`: the tissue's velocity along the sweep, which
+    // predicts the next equilibrium.
+    let mut previous: Option<(Vec<V>, f64)> = None;
+    let mut last_dt: Option<f64> = None;
     while t < 1.0 {
         if steps >= options.max_steps {
             return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws));
         }
-        // The step each sphere's clearance allows.
+        // The step each sphere's clearance allows with the tissue held where it is; after a
+        // step, twice that step, the tissue carried along at its last velocity.
         let mut dt = 1.0 - t;
         let mut limiting = (usize::MAX, 0.0);
         for (k, &c) in centres.iter().enumerate() {
@@ -141,27 +157,67 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
                 dt = dt.min(options.fraction * clearance / speed[k]);
             }
         }
+        if let Some(last) = last_dt {
+            dt = dt.max(2.0 * last).min(1.0 - t);
+        }
         // Which sphere sets the pace says where the tissue resists (RUST_LOG=debug).
-        tracing::debug!(t, dt, sphere = limiting.0, clearance = limiting.1, "sweep step");
+        tracing::debug!(
+            t,
+            dt,
+            sphere = limiting.0,
+            clearance = limiting.1,
+            centre = ?centres.get(limiting.0).map(|&c| x[c]),
+            nearest_fixed = ?centres.get(limiting.0).map(|&c| nearest_fixed(&system, &x, c, &triangles)),
+            "sweep step"
+        );
         let mut bisections = 0;
         loop {
-            if !(dt > 1e-9) {
-                return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws));
+            // A step this short means the tissue no longer gives way before a sphere:
+            // pinned against a wall or fixed nodes, or no equilibrium found near it.
+            if !(dt > options.min_step) {
+                let mut swept = end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws);
+                swept.limiting = centres.get(limiting.0).map(|&c| (limiting.0, swept.positions[c]));
+                return Ok(swept);
             }
+            let Some((mut trial, reached)) =
+                predict(&system, &x, previous.as_ref().map(|(p, tp)| (p.as_slice(), *tp)), t, dt)
+            else {
+                tracing::debug!(t, dt, "predicted path blocked at once; halving the step");
+                dt /= 2.0;
+                continue;
+            };
+            if reached < dt {
+                tracing::debug!(t, dt, reached, "predicted path cut short");
+            }
+            dt = reached;
             let s = (t + dt).min(1.0);
-            let mut trial = x.clone();
-            for (k, m) in motions.iter().enumerate() {
-                let sphere = at(s, m);
+            let spheres: Vec<Sphere> = motions.iter().map(|m| at(s, m)).collect();
+            let before: Vec<Sphere> = motions.iter().map(|m| at(t, m)).collect();
+            if !spheres_clear(&trial, &before, &spheres, &triangles, options.fraction) {
+                tracing::debug!(t, dt, "a sphere would come too close to the tissue; halving the step");
+                dt /= 2.0;
+                continue;
+            }
+            for (k, sphere) in spheres.iter().enumerate() {
                 trial[centres[k]] = sphere.center;
                 system.contact.surfaces.spheres[k].1 = sphere.radius;
             }
             let mut load = Load { force_scale: 1.0, volumes: volumes.clone() };
+            if !system.energy(&trial, &load, None).is_finite() {
+                tracing::debug!(t, dt, "predicted start not admissible; halving the step");
+                for (k, m) in motions.iter().enumerate() {
+                    system.contact.surfaces.spheres[k].1 = at(t, m).radius;
+                }
+                dt /= 2.0;
+                continue;
+            }
             steps += 1;
             let tolerance = if s < 1.0 { options.tolerance_along.max(newton.tolerance) } else { newton.tolerance };
             let newton = NewtonOptions { tolerance, ..newton };
             match minimize(&system, &mut trial, &mut load, None, &newton, &mut ws) {
                 End::Converged { .. } => {
-                    x = trial;
+                    previous = Some((std::mem::replace(&mut x, trial), t));
+                    last_dt = Some(s - t);
                     t = s;
                     break;
                 }
@@ -185,19 +241,72 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
         }
     }
     let status = classify(&system, &x).unwrap_or(Status::Converged { residual: 0.0 });
+    tracing::debug!(steps, stats = ?ws.stats, "sweep done");
     Ok(end(status, x, t, steps, &ws))
+}
+
+/// The start of the step from `t` to `t + dt`: every node at `x`, the spheres' centres
+/// included, carried on at the velocity it had since the equilibrium `previous` (at its
+/// `t`), as far as that path stays free of crossings (contact's continuous collision
+/// detection). Returns the positions and the step they belong to (`dt`, or less where the
+/// path was cut short); `None` where it was cut to nothing. The centres move linearly in
+/// `t`, so where they are carried is where their paths put them.
+fn predict(system: &System, x: &[V], previous: Option<(&[V], f64)>, t: f64, dt: f64) -> Option<(Vec<V>, f64)> {
+    let Some((before, t_before)) = previous else { return Some((x.to_vec(), dt)) };
+    let scale = dt / (t - t_before);
+    let dx: Vec<V> = x.iter().zip(before).map(|(a, b)| (a - b) * scale).collect();
+    let share = system.contact.max_step(x, &dx);
+    if !(share > 1e-3) {
+        return None;
+    }
+    Some((x.iter().zip(&dx).map(|(a, d)| a + d * share).collect(), dt * share))
+}
+
+/// Whether every sphere can move from `before` to `after` with the tissue held at `x`
+/// without coming closer to a deformable triangle than `1 - fraction` of its clearance at
+/// the start: the segment its centre sweeps stays that far beyond the larger radius.
+fn spheres_clear(x: &[V], before: &[Sphere], after: &[Sphere], triangles: &[[usize; 3]], fraction: f64) -> bool {
+    before.iter().zip(after).all(|(b, a)| {
+        if b.center == a.center && b.radius == a.radius {
+            return true;
+        }
+        let radius = b.radius.max(a.radius);
+        let to_centre: Vec<f64> = triangles.iter().map(|tri| to_triangle(&b.center, x, tri)).collect();
+        let clearance = to_centre.iter().fold(f64::INFINITY, |m, &d| m.min(d)) - b.radius;
+        let needed = radius + (1.0 - fraction) * clearance;
+        // A triangle farther from the start than the centre travels plus what is needed
+        // cannot come closer to the segment than needed.
+        let travel = (a.center - b.center).norm();
+        let along = triangles
+            .iter()
+            .zip(&to_centre)
+            .filter(|(_, d)| **d - travel < needed)
+            .map(|(tri, _)| {
+                let [p, q, r] = tri.map(|i| x[i]);
+                segment_triangle(&b.center, &a.center, &p, &q, &r)
+            })
+            .fold(f64::INFINITY, f64::min);
+        clearance > 0.0 && along >= needed
+    })
+}
+
+/// How many components of the nearest deformable triangle's nodes are fixed (0 to 9): a
+/// sphere that pins tissue held by fixed nodes cannot make room.
+fn nearest_fixed(system: &System, x: &[V], centre: usize, triangles: &[[usize; 3]]) -> usize {
+    let distance = |t: &[usize; 3]| to_triangle(&x[centre], x, t);
+    let Some(t) = triangles.iter().min_by(|s, t| distance(s).total_cmp(&distance(t))) else { return 0 };
+    t.iter().map(|&n| (0..3).filter(|&k| system.dofs.get(n, k).is_none()).count()).sum()
 }
 
 /// The distance from sphere `(centre node, radius)` to the nearest deformable triangle.
 fn clearance(x: &[V], centre: usize, radius: f64, triangles: &[[usize; 3]]) -> f64 {
-    let p = x[centre];
-    let mut best = f64::INFINITY;
-    for t in triangles {
-        let [a, b, c] = t.map(|i| x[i]);
-        let w = point_triangle(&p, &a, &b, &c);
-        best = best.min((p - (a * w[0] + b * w[1] + c * w[2])).norm());
-    }
-    best - radius
+    triangles.iter().map(|t| to_triangle(&x[centre], x, t)).fold(f64::INFINITY, f64::min) - radius
+}
+
+fn to_triangle(p: &V, x: &[V], triangle: &[usize; 3]) -> f64 {
+    let [a, b, c] = triangle.map(|i| x[i]);
+    let w = point_triangle(p, &a, &b, &c);
+    (p - (a * w[0] + b * w[1] + c * w[2])).norm()
 }
 
 #[cfg(test)]
@@ -206,6 +315,25 @@ mod tests {
     use crate::generate::spherical_shell;
     use crate::material::Material;
     use crate::scene::Body;
+
+    /// A sphere may slide past a wall but not move through it, however short the distance
+    /// from its start to the wall's nearest point.
+    #[test]
+    fn a_sphere_s_path_is_checked_against_the_triangles_it_sweeps() {
+        let x = vec![V::new(-10.0, -10.0, 0.0), V::new(10.0, -10.0, 0.0), V::new(0.0, 10.0, 0.0)];
+        let wall = [[0usize, 1, 2]];
+        let sphere = |z: f64, r: f64| Sphere { center: V::new(0.0, 0.0, z), radius: r };
+        let along = |z: f64| Sphere { center: V::new(5.0, 0.0, z), radius: 1.0 };
+        // 3 mm above the wall, 2 mm of clearance: sliding along it keeps all of it.
+        assert!(spheres_clear(&x, &[sphere(3.0, 1.0)], &[along(3.0)], &wall, 0.5));
+        // Towards it by 0.5 mm keeps 1.5 of 2 mm; by 1.5 mm keeps 0.5 mm, under half.
+        assert!(spheres_clear(&x, &[sphere(3.0, 1.0)], &[sphere(2.5, 1.0)], &wall, 0.5));
+        assert!(!spheres_clear(&x, &[sphere(3.0, 1.0)], &[sphere(1.5, 1.0)], &wall, 0.5));
+        // Through it to the other side, where the clearance would again be 2 mm.
+        assert!(!spheres_clear(&x, &[sphere(3.0, 1.0)], &[sphere(-3.0, 1.0)], &wall, 0.5));
+        // Growing in place counts like moving.
+        assert!(!spheres_clear(&x, &[sphere(3.0, 1.0)], &[sphere(3.0, 2.5)], &wall, 0.5));
+    }
 
     /// A sphere grown and moved inside a hollow ball stretches the ball's lumen around it
     /// and never touches the wall.
