@@ -261,8 +261,7 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
         ovoids: &placed.ovoids,
     };
     let assembled = assemble(&organs, &transform, &applicator, &truth_options).map_err(prepare_error)?;
-    let lumen: f64 =
-        assembled.scene.bodies[1].mesh.surfaces().iter().filter(|s| s.is_lumen()).map(|s| -s.signed_volume).sum();
+    let lumen = assembled.scene.bodies[1].mesh.lumen_volume();
     let truth = Params { bladder_volume: lumen / 1e3 + p.truth.bladder_volume, ..p.truth };
     let outcome =
         simulate(&assembled.scene, &assembled.padding, &truth, &StaticOptions::default(), &SweepOptions::default())

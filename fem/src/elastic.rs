@@ -386,15 +386,13 @@ mod tests {
         let mesh = generate::block([1.0, 1.0, 1.0], [1, 1, 1]);
         let material = Material { inversion_barrier: 0.2, ..Material::new(Model::Corotational, 1.0, 0.45) };
         let e = Elastic::new(&mesh, material, Formulation::Standard);
-        let squashed = |s: f64| -> f64 {
+        let plain = Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
+        let energy = |e: &Elastic, s: f64| -> f64 {
             let x: Vec<Vector3<f64>> = mesh.nodes.iter().map(|p| Vector3::new(p.x, p.y, p.z * s)).collect();
             e.evaluate(&x, None, None).energy
         };
-        let plain = Elastic::new(&mesh, Material::new(Model::Corotational, 1.0, 0.45), Formulation::Standard);
-        let plain_squashed = |s: f64| -> f64 {
-            let x: Vec<Vector3<f64>> = mesh.nodes.iter().map(|p| Vector3::new(p.x, p.y, p.z * s)).collect();
-            plain.evaluate(&x, None, None).energy
-        };
+        let squashed = |s: f64| energy(&e, s);
+        let plain_squashed = |s: f64| energy(&plain, s);
         // Above the threshold the barrier adds nothing; below it, ever more; at and past
         // zero volume the state is refused.
         assert_eq!(squashed(0.5), plain_squashed(0.5));

@@ -327,7 +327,7 @@ pub fn study_scene(scale: f64, applicator: Applicator) -> crate::scene::Scene {
     let mut bl_body = Body::new("bladder", bladder.clone(), Material::new(Model::NeoHookean, 0.3, 0.45));
     bl_body.fixed =
         bladder.nodes.iter().map(|x| if x.z < bl_centre.z - bl_axes.z + 10.0 { 0b100 } else { 0 }).collect();
-    let lumen = bladder.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| -s.signed_volume).unwrap_or(0.0);
+    let lumen = bladder.lumen_volume();
     bl_body.lumen_volume = Some(1.3 * lumen);
     let (rod_v, rod_t) = match applicator {
         // 2,400 triangles, radius 4 mm, inside the lumen (inner semi-axes 13 x 11).

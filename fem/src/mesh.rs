@@ -171,6 +171,11 @@ impl TetMesh {
             })
             .collect()
     }
+
+    /// The volume its lumens enclose (mm^3): what a bladder holds at rest.
+    pub fn lumen_volume(&self) -> f64 {
+        self.surfaces().iter().filter(|s| s.is_lumen()).map(|s| -s.signed_volume).sum()
+    }
 }
 
 /// `sum x0 . (x1 x x2) / 6`: the volume enclosed by a closed, consistently oriented surface.

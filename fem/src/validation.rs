@@ -425,7 +425,7 @@ mod tests {
     fn a_lumen_that_hits_its_cavity_is_infeasible_with_its_shortfall() {
         let mesh = generate::spherical_shell(5.0, 6.0, 4, 1);
         let mut b = Body::new("bladder", mesh.clone(), Material::new(Model::NeoHookean, 0.5, 0.45));
-        let start = mesh.surfaces().into_iter().find(|s| s.is_lumen()).map(|s| -s.signed_volume).unwrap_or(0.0);
+        let start = mesh.lumen_volume();
         b.lumen_volume = Some(3.0 * start);
         b.fixed[0] = 0b111;
         let (vertices, triangles) = generate::ellipsoid_surface(V::zeros(), V::repeat(7.0), 6);
