@@ -7,9 +7,10 @@
 //! stays a closed manifold surface fit for meshing.
 
 use crate::surface::TriSurface;
+use dary_heap::QuaternaryHeap;
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashSet};
+use std::collections::HashSet;
 
 /// Collapses edges, cheapest first, until at most `target` vertices remain or no collapse
 /// is allowed. A collapse whose quadric error, per unit of the area it stands for, exceeds
@@ -28,7 +29,7 @@ pub fn decimate(surface: &TriSurface, target: usize, max_error: f64) -> TriSurfa
             }
         }
     }
-    let mut heap = BinaryHeap::from(first);
+    let mut heap = Queue::new(first);
     let mut alive = surface.vertices.len();
     // Edges refused at their turn, by vertex: retried once a collapse changes that
     // vertex's neighbourhood.
@@ -58,11 +59,12 @@ pub fn decimate(surface: &TriSurface, target: usize, max_error: f64) -> TriSurfa
         alive -= 1;
         // Costs changed only along the merged vertex's edges; the neighbours' refused
         // edges may now be allowed.
-        let ring = m.neighbours(c.a);
+        let mut ring = std::mem::take(&mut m.ring);
+        m.neighbours_into(c.a, &mut ring);
         for &u in &ring {
             m.push(&mut heap, c.a.min(u), c.a.max(u));
         }
-        for v in ring.into_iter().chain([c.a, c.b]) {
+        for &v in ring.iter().chain(&[c.a, c.b]) {
             for u in std::mem::take(&mut refused[v as usize]) {
                 let edge = (v.min(u), v.max(u));
                 if waiting.remove(&edge) && m.alive[u as usize] && m.alive[v as usize] && u != c.a && v != c.a {
@@ -70,6 +72,7 @@ pub fn decimate(surface: &TriSurface, target: usize, max_error: f64) -> TriSurfa
                 }
             }
         }
+        m.ring = ring;
     }
     m.finish()
 }
@@ -236,6 +239,52 @@ impl Ord for Collapse {
     }
 }
 
+/// The collapses, cheapest first in exactly `Collapse`'s order, binned by cost: only the
+/// cheapest bin is a heap, the others are appended to. A wall cut at 0.5 mm makes millions
+/// of entries (every edge, and each collapse's new ones, most of them stale by the time
+/// they come up); one heap of them all was a third of the decimation's time in cache misses.
+struct Queue {
+    /// By `bin(cost)`; those at and below `current` are in `heap`.
+    bins: Vec<Vec<Collapse>>,
+    current: usize,
+    heap: QuaternaryHeap<Collapse>,
+}
+
+impl Queue {
+    fn new(entries: Vec<Collapse>) -> Queue {
+        let mut q = Queue { bins: Vec::new(), current: 0, heap: QuaternaryHeap::new() };
+        entries.into_iter().for_each(|c| q.push(c));
+        q
+    }
+
+    /// Monotone in the cost (which is never negative): the exponent and three bits of the
+    /// mantissa, so a bin spans at most an eighth of an octave.
+    fn bin(cost: f64) -> usize {
+        (cost.max(0.0).to_bits() >> 49) as usize
+    }
+
+    fn push(&mut self, c: Collapse) {
+        let b = Self::bin(c.cost);
+        if b <= self.current {
+            self.heap.push(c);
+        } else {
+            if b >= self.bins.len() {
+                self.bins.resize_with(b + 1, Vec::new);
+            }
+            self.bins[b].push(c);
+        }
+    }
+
+    fn pop(&mut self) -> Option<Collapse> {
+        while self.heap.is_empty() {
+            let next = (self.current + 1..self.bins.len()).find(|&b| !self.bins[b].is_empty())?;
+            self.current = next;
+            self.heap = QuaternaryHeap::from(std::mem::take(&mut self.bins[next]));
+        }
+        self.heap.pop()
+    }
+}
+
 struct Work {
     vertices: Vec<Vector3<f64>>,
     faces: Vec<[u32; 3]>,
@@ -247,6 +296,10 @@ struct Work {
     alive: Vec<bool>,
     /// Bumped whenever a vertex's neighbourhood changes: older heap entries are stale.
     stamp: Vec<u32>,
+    /// Reused one-rings: a collapse needs three, and allocating them was a tenth of the time.
+    ring: Vec<u32>,
+    ring_a: Vec<u32>,
+    ring_b: Vec<u32>,
 }
 
 fn normal(a: Vector3<f64>, b: Vector3<f64>, c: Vector3<f64>) -> Vector3<f64> {
@@ -293,15 +346,24 @@ impl Work {
             area,
             alive: vec![true; n],
             stamp: vec![0; n],
+            ring: Vec::new(),
+            ring_a: Vec::new(),
+            ring_b: Vec::new(),
         }
     }
 
-    fn neighbours(&self, a: u32) -> Vec<u32> {
-        let mut n: Vec<u32> =
-            self.faces_of[a as usize].iter().flat_map(|&f| self.faces[f as usize]).filter(|&v| v != a).collect();
+    /// `a`'s one-ring, sorted, into `n`.
+    fn neighbours_into(&self, a: u32, n: &mut Vec<u32>) {
+        n.clear();
+        for &f in &self.faces_of[a as usize] {
+            for v in self.faces[f as usize] {
+                if v != a {
+                    n.push(v);
+                }
+            }
+        }
         n.sort_unstable();
         n.dedup();
-        n
     }
 
     /// The cheapest place to merge `a` and `b`, and its quadric cost.
@@ -336,19 +398,22 @@ impl Work {
         Collapse { cost: self.best(a, b).0, a, b, stamp_a: self.stamp[a as usize], stamp_b: self.stamp[b as usize] }
     }
 
-    fn push(&self, heap: &mut BinaryHeap<Collapse>, a: u32, b: u32) {
+    fn push(&self, heap: &mut Queue, a: u32, b: u32) {
         heap.push(self.entry(a, b));
     }
 
     /// Merges `b` into `a` at `p` if that keeps the surface manifold, unfolded and free of
     /// new slivers.
     fn collapse(&mut self, a: u32, b: u32, p: Vector3<f64>) -> bool {
-        let (na, nb) = (self.neighbours(a), self.neighbours(b));
-        let shared: HashSet<u32> = na.iter().copied().filter(|v| nb.binary_search(v).is_ok()).collect();
+        let (mut na, mut nb) = (std::mem::take(&mut self.ring_a), std::mem::take(&mut self.ring_b));
+        self.neighbours_into(a, &mut na);
+        self.neighbours_into(b, &mut nb);
+        let shared = na.iter().filter(|v| nb.binary_search(v).is_ok()).count();
+        (self.ring_a, self.ring_b) = (na, nb);
         // Link condition on a closed surface: the edge's two opposite vertices only.
         let edge_faces: Vec<u32> =
             self.faces_of[a as usize].iter().copied().filter(|&f| self.faces[f as usize].contains(&b)).collect();
-        if shared.len() != 2 || edge_faces.len() != 2 {
+        if shared != 2 || edge_faces.len() != 2 {
             return false;
         }
         let mut worst_before = f64::INFINITY;

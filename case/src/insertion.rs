@@ -67,9 +67,11 @@ impl Default for InsertionOptions {
             inversion_barrier: 0.2,
             formulation: Formulation::Standard,
             // The start state needs to be free of crossings and inversions, not an exact
-            // equilibrium: it becomes the scene's rest state.
+            // equilibrium: it becomes the scene's rest state. The cores are `prepare`'s to
+            // use, and the result does not depend on how many there are.
             sweep: SweepOptions {
                 tolerance_along: 1e-2,
+                threads: brachyfit_fem::parallel::available(),
                 newton: brachyfit_fem::newton::NewtonOptions { tolerance: 1e-2, ..Default::default() },
                 ..SweepOptions::default()
             },
@@ -160,12 +162,13 @@ pub fn insert(
         .collect();
     let moving: Vec<Motion> =
         motions.iter().map(|m| Motion { from: Sphere { center: m.from.center, radius: grown(m) }, to: m.to }).collect();
-    let mut steps = 0;
+    let (mut steps, mut seconds) = (0, 0.0);
     let mut positions = Vec::new();
     let mut swept = None;
     for (phase, motions) in [(0.0, growing), (0.5, moving)] {
         let s = sweep(&opening, &motions, &o.sweep)?;
         steps += s.steps;
+        seconds += s.seconds;
         if !s.status.is_converged() {
             let at = match s.limiting {
                 Some((k, c)) => format!(
@@ -192,6 +195,7 @@ pub fn insert(
     }
     let mut swept = swept.expect("two phases ran");
     swept.steps = steps;
+    swept.seconds = seconds;
     let mut start = scene.clone();
     for (b, p) in start.bodies.iter_mut().zip(&positions) {
         b.start = Some(p.clone());

@@ -134,6 +134,24 @@ pub fn mesh_decimated(
     what: &str,
     options: &MeshOptions,
 ) -> Result<Meshed, MeshingError> {
+    fill(bound(decimated, apart_from, what, options)?, what, options)
+}
+
+/// A solid's final boundary: decimated, kept clear of its neighbours, checked; what the
+/// next organ is kept clear of, before (and while) Gmsh fills this one.
+pub struct Bounded {
+    pub boundary: Vec<TriSurface>,
+    dropped: (usize, f64),
+}
+
+/// Keeps a decimated boundary `options.clearance` clear of `apart_from` and its lumens
+/// inside its outer wall, and checks it.
+pub fn bound(
+    decimated: Decimated,
+    apart_from: &[&TriSurface],
+    what: &str,
+    options: &MeshOptions,
+) -> Result<Bounded, MeshingError> {
     let Decimated { mut boundary, dropped } = decimated;
     let (outer, lumens) = boundary
         .split_first_mut()
@@ -163,6 +181,12 @@ pub fn mesh_decimated(
             });
         }
     }
+    Ok(Bounded { boundary, dropped })
+}
+
+/// Fills a final boundary with tetrahedra (Gmsh) and checks them.
+pub fn fill(bounded: Bounded, what: &str, options: &MeshOptions) -> Result<Meshed, MeshingError> {
+    let Bounded { boundary, dropped } = bounded;
     let refs: Vec<&TriSurface> = boundary.iter().collect();
     let mesh = mesh_solid(&refs, what, &options.gmsh)?;
     let quality = report(&mesh);

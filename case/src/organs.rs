@@ -6,7 +6,9 @@ use crate::decimate::{decimate, improve};
 use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, shell, signed_distance};
 use crate::isosurface::{Field, IsoError};
-use crate::meshing::{Decimated, MeshOptions, Meshed, MeshingError, decimate_parts, mesh_decimated, mesh_parts};
+use crate::meshing::{
+    Bounded, Decimated, MeshOptions, Meshed, MeshingError, bound, decimate_parts, fill, mesh_decimated,
+};
 use crate::surface::TriSurface;
 
 #[derive(Clone, Debug)]
@@ -49,7 +51,25 @@ fn distance(map: &LabelMap, label: u16, o: &OrganOptions) -> Result<Field, IsoEr
 
 /// The vagina-uterus: its tissue between the contour and the lumen `vu` describes.
 pub fn vagina_uterus(map: &LabelMap, label: u16, vu: &VaginaUterus, o: &OrganOptions) -> Result<Meshed, MeshingError> {
-    let what = "vagina-uterus";
+    fill(vagina_uterus_boundary(map, label, vu, o)?, VAGINA_UTERUS, &vagina_uterus_mesh(o))
+}
+
+const VAGINA_UTERUS: &str = "vagina-uterus";
+
+/// The vagina-uterus's meshing options.
+pub fn vagina_uterus_mesh(o: &OrganOptions) -> MeshOptions {
+    MeshOptions { vertices: o.vagina_uterus_vertices, ..o.mesh.clone() }
+}
+
+/// The vagina-uterus's final boundary, before Gmsh fills it (the bladder is kept clear of
+/// its outer wall meanwhile).
+pub fn vagina_uterus_boundary(
+    map: &LabelMap,
+    label: u16,
+    vu: &VaginaUterus,
+    o: &OrganOptions,
+) -> Result<Bounded, MeshingError> {
+    let what = VAGINA_UTERUS;
     let (tissue, clearance) = vu.tissue(&distance(map, label, o)?);
     if clearance < 1.0 {
         return Err(MeshingError::Bad {
@@ -61,7 +81,8 @@ pub fn vagina_uterus(map: &LabelMap, label: u16, vu: &VaginaUterus, o: &OrganOpt
         });
     }
     let parts = tissue.surfaces(o.smoothing);
-    mesh_parts(parts, &[], what, &MeshOptions { vertices: o.vagina_uterus_vertices, ..o.mesh.clone() })
+    let options = vagina_uterus_mesh(o);
+    bound(decimate_parts(parts, what, &options)?, &[], what, &options)
 }
 
 /// The bladder: a shell of `bladder_wall` mm inside its contour, `organ_gap` mm clear of

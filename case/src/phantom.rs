@@ -74,9 +74,9 @@ pub fn phantoms() -> Vec<Phantom> {
             "patient 1, Venezia applicator, 26 mm ovoids without cap, tandem 60 mm at 30 degrees",
             26.0,
             Params {
-                force: [10.0, 40.0, -60.0],
-                vagina_uterus_modulus: 0.05,
-                padding: [0.0, 12.0, 18.0, 0.0],
+                force: [5.0, 30.0, -45.0],
+                vagina_uterus_modulus: 0.07,
+                padding: [0.0, 12.0, 16.0, 0.0],
                 bladder_modulus: 0.3,
                 bladder_volume: 6.0,
             },
@@ -251,8 +251,11 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
         fine_options.organs.bladder_vertices = o.organs.bladder_vertices * 3 / 2;
         (regressed.labels(&fine), fine_options)
     };
+    let stage = |what: &str| tracing::debug!(seconds = started.elapsed().as_secs_f64(), "phantom: {what}");
+    stage("label maps");
     let organs =
         mesh_organs(&truth_map, labels, anatomy.centrelines(), tandem_length, &truth_options).map_err(prepare_error)?;
+    stage("organs meshed");
     let applicator = Applicator {
         surface: &placed.surface,
         tandem_tip: placed.tandem_tip,
@@ -260,27 +263,40 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
         stem: placed.stem,
         ovoids: &placed.ovoids,
     };
-    let assembled = assemble(&organs, &transform, &applicator, &truth_options).map_err(prepare_error)?;
-    let lumen = assembled.scene.bodies[1].mesh.lumen_volume();
-    let truth = Params { bladder_volume: lumen / 1e3 + p.truth.bladder_volume, ..p.truth };
-    let outcome =
-        simulate(&assembled.scene, &assembled.padding, &truth, &StaticOptions::default(), &SweepOptions::default())
-            .map_err(|e| PhantomError::Simulation(p.name.into(), e.to_string()))?;
-    if !outcome.status.is_converged() {
-        return Err(PhantomError::Simulation(p.name.into(), outcome.status.to_string()));
-    }
-
     // The planning contours: the simulated organs (the vagina-uterus wins where they
-    // touch), and the cavity, which moves rigidly with the pelvis.
-    let mut planning = LabelMap::new(grid.clone());
+    // touch), and the cavity, which moves rigidly with the pelvis. The cavity's labels need
+    // no simulation, so they are made beside it.
     let inverse = transform.try_inverse().expect("a rigid transform is invertible");
-    for (n, l) in planning.labels.iter_mut().enumerate() {
-        let [nx, ny, _] = grid.dims;
-        let ijk = V::new((n % nx) as f64, ((n / nx) % ny) as f64, (n / (nx * ny)) as f64);
-        if anatomy.label(&apply(&inverse, &grid.world(ijk))) != 0 {
-            *l = 3;
+    let cavity = || {
+        let mut planning = LabelMap::new(grid.clone());
+        for (n, l) in planning.labels.iter_mut().enumerate() {
+            let [nx, ny, _] = grid.dims;
+            let ijk = V::new((n % nx) as f64, ((n / nx) % ny) as f64, (n / (nx * ny)) as f64);
+            if anatomy.label(&apply(&inverse, &grid.world(ijk))) != 0 {
+                *l = 3;
+            }
         }
-    }
+        planning
+    };
+    let (assembled, truth, outcome, mut planning) = std::thread::scope(|scope| {
+        let cavity = scope.spawn(cavity);
+        let assembled = assemble(&organs, &transform, &applicator, &truth_options).map_err(prepare_error)?;
+        stage("applicator inserted");
+        let lumen = assembled.scene.bodies[1].mesh.lumen_volume();
+        let truth = Params { bladder_volume: lumen / 1e3 + p.truth.bladder_volume, ..p.truth };
+        // On every core: the result does not depend on how many there are.
+        let threads = brachyfit_fem::parallel::available();
+        let statics = StaticOptions { threads, ..StaticOptions::default() };
+        let sweeping = SweepOptions { threads, ..SweepOptions::default() };
+        let outcome = simulate(&assembled.scene, &assembled.padding, &truth, &statics, &sweeping)
+            .map_err(|e| PhantomError::Simulation(p.name.into(), e.to_string()))?;
+        if !outcome.status.is_converged() {
+            return Err(PhantomError::Simulation(p.name.into(), outcome.status.to_string()));
+        }
+        stage("placement simulated");
+        let planning = cavity.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        Ok((assembled, truth, outcome, planning))
+    })?;
     for (k, label) in [(1usize, 2u16), (0, 1)] {
         let b = &assembled.scene.bodies[k];
         let outer = outer_wall(&b.mesh, &outcome.positions[k]);
@@ -293,6 +309,7 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
         }
     }
     let planning_volumes = [planning.volume(1) / 1e3, planning.volume(2) / 1e3];
+    stage("planning labels");
 
     write_case(&p, &truth, out, &diagnostic, &planning, &transform, &placed, &anatomy)?;
     Ok(Made {

@@ -100,6 +100,7 @@ pub fn simulate(
         s.spheres = motions.iter().map(|m| m.to).collect();
     }
     let sim = solve(&s, statics)?;
+    tracing::debug!(seconds = sim.seconds, increments = sim.increments, stats = ?sim.stats, "simulation solved");
     let positions = split(&sim.positions, &s);
     Ok(Outcome {
         status: sim.status,

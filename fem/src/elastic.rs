@@ -161,23 +161,19 @@ impl Elastic {
         let tet_count = self.tets.len();
         // The SVD serves the Hessian only: energies and forces come from `F` itself, so the
         // line search's energy-only evaluations skip it (3x3 SVDs were an eighth of the solve).
-        let mut svds = Vec::with_capacity(if hessian.is_some() { tet_count } else { 0 });
-        let mut fs = Vec::with_capacity(tet_count);
-        let mut js = Vec::with_capacity(tet_count);
-        let mut report = ElasticReport { min_volume_ratio: f64::INFINITY, ..Default::default() };
-        for t in 0..tet_count {
+        let with_hessian = hessian.is_some();
+        let kinematics: Vec<(Matrix3<f64>, f64, Option<Svd3>)> = crate::parallel::map(tet_count, |t| {
             let f = self.deformation_gradient(t, x);
-            let j = f.determinant();
+            (f, f.determinant(), with_hessian.then(|| Svd3::new(&f)))
+        });
+        let mut report = ElasticReport { min_volume_ratio: f64::INFINITY, ..Default::default() };
+        for &(_, j, _) in &kinematics {
             if j <= 0.0 {
                 report.inverted += 1;
             }
             report.min_volume_ratio = report.min_volume_ratio.min(j);
-            if hessian.is_some() {
-                svds.push(Svd3::new(&f));
-            }
-            fs.push(f);
-            js.push(j);
         }
+        let js: Vec<f64> = kinematics.iter().map(|k| k.1).collect();
         // Per-element coefficient of `J_e` in the volumetric energy's first derivative, and
         // of the volumetric energy itself when it is element-wise.
         let mut pressure = vec![0.0; tet_count];
@@ -212,29 +208,41 @@ impl Elastic {
                 pressure[t] += db;
             }
         }
-        for t in 0..tet_count {
-            let (psi, p_dev) = m.deviatoric_stress(&fs[t], svds.get(t));
+        let with_gradient = gradient.is_some();
+        // Each element's terms on the threads; their sums below, in element order.
+        let terms: Vec<(f64, Matrix3<f64>)> = crate::parallel::map(tet_count, |t| {
+            let (f, _, svd) = &kinematics[t];
+            let (psi, p_dev) = m.deviatoric_stress(f, svd.as_ref());
+            let p = if with_gradient { (p_dev + cofactor(f) * pressure[t]) * r.volume[t] } else { Matrix3::zeros() };
+            (psi, p)
+        });
+        let stiffness: Vec<Matrix12> = match hessian.as_ref() {
+            Some(&(_, _, curvature)) => crate::parallel::map(tet_count, |t| {
+                let (_, j, svd) = &kinematics[t];
+                let svd = svd.as_ref().expect("an evaluation with a Hessian has the SVDs");
+                let volume = SigmaDerivatives::volume(&svd.sigma);
+                let mut d = m.deviatoric(&svd.sigma);
+                d.add_scaled(pressure[t], &volume);
+                let mut curvature_j = m.barrier(*j).2;
+                if self.formulation == Formulation::Standard {
+                    curvature_j += m.volumetric(volume.psi).2;
+                }
+                d.hessian += curvature_j * volume.gradient * volume.gradient.transpose();
+                let h = d.hessian_f(svd, curvature == Curvature::Projected) * r.volume[t];
+                expand(&h, &self.shape_gradients(t))
+            }),
+            None => Vec::new(),
+        };
+        for (t, (psi, p)) in terms.iter().enumerate() {
             report.energy += r.volume[t] * psi;
             let g = self.shape_gradients(t);
             let nodes = self.tets[t];
             if let Some(grad) = gradient.as_deref_mut() {
-                let p = (p_dev + cofactor(&fs[t]) * pressure[t]) * r.volume[t];
                 for k in 0..4 {
                     grad[nodes[k] as usize] += p * g[k];
                 }
             }
-            let Some((sink, offset, curvature)) = hessian.as_mut() else { continue };
-            let svd = &svds[t];
-            let volume = SigmaDerivatives::volume(&svd.sigma);
-            let mut d = m.deviatoric(&svd.sigma);
-            d.add_scaled(pressure[t], &volume);
-            let mut curvature_j = m.barrier(js[t]).2;
-            if self.formulation == Formulation::Standard {
-                curvature_j += m.volumetric(volume.psi).2;
-            }
-            d.hessian += curvature_j * volume.gradient * volume.gradient.transpose();
-            let h = d.hessian_f(svd, *curvature == Curvature::Projected) * r.volume[t];
-            let k12 = expand(&h, &g);
+            let (Some((sink, offset, _)), Some(k12)) = (hessian.as_mut(), stiffness.get(t)) else { continue };
             for a in 0..4 {
                 for b in 0..4 {
                     let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
@@ -246,8 +254,11 @@ impl Elastic {
             }
         }
         if let (Formulation::NodalPressure, Some((sink, offset, _))) = (self.formulation, hessian.as_mut()) {
-            let cofactors: Vec<Matrix3<f64>> =
-                svds.iter().map(|s| s.compose(&SigmaDerivatives::volume(&s.sigma).gradient)).collect();
+            let cofactors: Vec<Matrix3<f64>> = kinematics
+                .iter()
+                .filter_map(|k| k.2.as_ref())
+                .map(|s| s.compose(&SigmaDerivatives::volume(&s.sigma).gradient))
+                .collect();
             let mut patch: Vec<(u32, Vector3<f64>)> = Vec::new();
             for a in 0..self.node_count() {
                 // g_a = dJ_a/dx over the nodes of a's patch.

@@ -13,6 +13,7 @@ pub mod isotropic;
 pub mod material;
 pub mod mesh;
 pub mod newton;
+pub mod parallel;
 pub mod scene;
 pub mod sparse;
 pub mod statics;
@@ -22,8 +23,9 @@ pub mod system;
 pub mod trust_region;
 pub mod validation;
 
-/// Threads for the sparse factorisation; 1 (the default) keeps results bit-identical across
-/// machines. faer's setting is process-wide, so every solver entry point calls this.
+/// Threads for the per-element terms (`parallel`); the results are the same bit for bit on
+/// any number. The setting is process-wide, so every solver entry point calls this.
 pub fn set_threads(threads: usize) {
-    faer::set_global_parallelism(if threads <= 1 { faer::Par::Seq } else { faer::Par::rayon(threads) });
+    faer::set_global_parallelism(faer::Par::Seq);
+    parallel::set_threads(threads);
 }

@@ -281,9 +281,17 @@ pub struct Factorizer {
     /// Numeric factorisations tried, failed ones included, and the time of the symbolic ones.
     pub numeric_attempts: usize,
     pub symbolic_time: std::time::Duration,
-    /// The last fill-reducing ordering (forward, inverse) and the pattern size it was made
-    /// for.
-    ordering: Option<(Vec<usize>, Vec<usize>, usize)>,
+    /// The last fill-reducing ordering.
+    ordering: Option<Ordering>,
+}
+
+/// A fill-reducing ordering, and the pattern's and its factor's sizes it was made for.
+#[derive(Debug)]
+struct Ordering {
+    forward: Vec<usize>,
+    inverse: Vec<usize>,
+    nonzeros: usize,
+    factor: usize,
 }
 
 pub struct Factor {
@@ -333,23 +341,41 @@ impl Factorizer {
                 ..Default::default()
             };
             // A pattern that grew by a few contact pairs keeps the old ordering: the minimum
-            // degree ordering is half of a symbolic analysis, and barely changes.
+            // degree ordering is half of a symbolic analysis, and barely changes. Unless the
+            // factor grows: a contact between distant parts of a wall (the vaginal lumen
+            // closing on itself) couples unknowns the old ordering put far apart, and the
+            // insertion's factors grew from 0.66 to 1.1 million entries that way.
             let n = pattern.dimension();
             let reusable =
-                self.ordering.as_ref().filter(|(fwd, _, nnz)| fwd.len() == n && pattern.nonzeros() * 4 <= nnz * 5);
-            let ordering = match reusable {
-                Some((fwd, inv, _)) => SymmetricOrdering::Custom(PermRef::new_checked(fwd, inv, n)),
-                None => SymmetricOrdering::Amd,
+                self.ordering.as_ref().filter(|o| o.forward.len() == n && pattern.nonzeros() * 4 <= o.nonzeros * 5);
+            let analyse = |ordering| {
+                factorize_symbolic_cholesky(pattern.symbolic(), Side::Upper, ordering, params)
+                    .map_err(|_| NotPositiveDefinite(0.0))
             };
-            let symbolic = factorize_symbolic_cholesky(pattern.symbolic(), Side::Upper, ordering, params)
-                .map_err(|_| NotPositiveDefinite(0.0))?;
-            let reused = reusable.is_some();
-            if !reused {
-                self.ordering = symbolic.perm().map(|p| {
-                    let (fwd, inv) = p.arrays();
-                    (fwd.to_vec(), inv.to_vec(), pattern.nonzeros())
-                });
+            let mut symbolic = None;
+            if let Some(o) = reusable {
+                let s = analyse(SymmetricOrdering::Custom(PermRef::new_checked(&o.forward, &o.inverse, n)))?;
+                if s.len_val() * 5 <= o.factor * 6 {
+                    symbolic = Some(s);
+                }
             }
+            let reused = symbolic.is_some();
+            let symbolic = match symbolic {
+                Some(s) => s,
+                None => {
+                    let s = analyse(SymmetricOrdering::Amd)?;
+                    self.ordering = s.perm().map(|p| {
+                        let (forward, inverse) = p.arrays();
+                        Ordering {
+                            forward: forward.to_vec(),
+                            inverse: inverse.to_vec(),
+                            nonzeros: pattern.nonzeros(),
+                            factor: s.len_val(),
+                        }
+                    });
+                    s
+                }
+            };
             tracing::debug!(
                 n,
                 nonzeros = pattern.nonzeros(),

@@ -25,7 +25,7 @@ pub struct StaticOptions {
     pub volume_floor: f64,
     pub max_volume_rounds: usize,
     pub wall_clock: Duration,
-    /// Threads for the factorisation (1: single-threaded and bit-reproducible).
+    /// Threads for the per-element terms (`parallel`): any number gives the same bits.
     pub threads: usize,
 }
 

@@ -48,6 +48,7 @@ pub struct SweepOptions {
     /// solved), so precision is spent at the end.
     pub tolerance_along: f64,
     pub wall_clock: Duration,
+    /// Threads for the per-element terms (`parallel`): any number gives the same bits.
     pub threads: usize,
 }
 
