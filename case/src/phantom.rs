@@ -74,8 +74,8 @@ pub fn phantoms() -> Vec<Phantom> {
             "patient 1, Venezia applicator, 26 mm ovoids without cap, tandem 60 mm at 30 degrees",
             26.0,
             Params {
-                force: [5.0, 30.0, -45.0],
-                vagina_uterus_modulus: 0.07,
+                force: [0.0, 25.0, -40.0],
+                vagina_uterus_modulus: 0.08,
                 padding: [0.0, 12.0, 16.0, 0.0],
                 bladder_modulus: 0.3,
                 bladder_volume: 6.0,
