@@ -54,7 +54,8 @@ pub fn vagina_uterus(map: &LabelMap, label: u16, vu: &VaginaUterus, o: &OrganOpt
     fill(vagina_uterus_boundary(map, label, vu, o)?, VAGINA_UTERUS, &vagina_uterus_mesh(o))
 }
 
-const VAGINA_UTERUS: &str = "vagina-uterus";
+/// The organ's name in errors.
+pub const VAGINA_UTERUS: &str = "vagina-uterus";
 
 /// The vagina-uterus's meshing options.
 pub fn vagina_uterus_mesh(o: &OrganOptions) -> MeshOptions {

@@ -9,7 +9,9 @@ use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, length, prefix};
 use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, spacers};
 use crate::meshing::{Meshed, MeshingError, fill, mesh_decimated};
-use crate::organs::{OrganOptions, bladder_boundary, bladder_mesh, cavity, vagina_uterus_boundary, vagina_uterus_mesh};
+use crate::organs::{
+    OrganOptions, VAGINA_UTERUS, bladder_boundary, bladder_mesh, cavity, vagina_uterus_boundary, vagina_uterus_mesh,
+};
 use crate::surface::TriSurface;
 use crate::transform::apply;
 use brachyfit_fem::material::{Material, Model};
@@ -111,26 +113,21 @@ pub fn mesh_organs(
     // single-threaded and deterministic); the bladder is kept clear of the vagina-uterus's
     // final wall while Gmsh fills the vagina-uterus, and then filled beside it. Errors are
     // reported in the order the organs are listed, whichever came first.
-    let (vu, bl, cav) = std::thread::scope(|scope| {
+    let (vu, bl, cav) = std::thread::scope(|scope| -> Result<_, MeshingError> {
         let others = scope.spawn(|| {
             let bl = bladder_boundary(map, labels.bladder, labels.vagina_uterus, &o.organs);
             let cav = cavity(map, &[labels.vagina_uterus, labels.bladder, labels.cavity], &o.organs);
             (bl, cav)
         });
-        let vu = match vagina_uterus_boundary(map, labels.vagina_uterus, &lumen, &o.organs) {
-            Ok(b) => b,
-            Err(e) => return (Err(e), None, None),
-        };
+        let vu = vagina_uterus_boundary(map, labels.vagina_uterus, &lumen, &o.organs)?;
         let wall = vu.boundary[0].clone();
-        let filling = scope.spawn(|| fill(vu, "vagina-uterus", &vagina_uterus_mesh(&o.organs)));
+        let filling = scope.spawn(|| fill(vu, VAGINA_UTERUS, &vagina_uterus_mesh(&o.organs)));
         let (bl, cav) = join(others);
         let bl = bl.and_then(|b| mesh_decimated(b, &[&wall], "bladder", &bladder_mesh(&o.organs)));
-        (join(filling), Some(bl), Some(cav))
-    });
-    let vu = vu?;
-    let (bl, cav) = (bl.expect("the bladder ran"), cav.expect("the cavity ran"));
-    let bl = bl?;
-    Ok(Organs { vagina_uterus: vu, bladder: bl, cavity: cav?, lumen })
+        let vu = join(filling)?;
+        Ok((vu, bl?, cav?))
+    })?;
+    Ok(Organs { vagina_uterus: vu, bladder: bl, cavity: cav, lumen })
 }
 
 /// A scoped thread's result, its panic carried on.
