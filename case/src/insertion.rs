@@ -51,7 +51,7 @@ pub struct InsertionOptions {
     /// incompressibility, which only stiffens tissue at the insertion's lowest moduli a
     /// little, and the insertion is mostly factorisations: on the consistent phantom its
     /// one-ring matrix has 0.66 million factor entries against the nodal-pressure saddle
-    /// system's 2.0 million, and the insertion took 24 s instead of 42.
+    /// system's 2.0 million, and the insertion's moving phase took 24 s instead of 42.
     pub formulation: Formulation,
     pub sweep: SweepOptions,
 }

@@ -195,17 +195,19 @@ pub fn segment_crosses_triangle(p: &V, q: &V, a: &V, b: &V, c: &V) -> bool {
     (0.0..=1.0).contains(&t)
 }
 
+/// The distance from `p` to triangle `abc`.
+pub fn point_triangle_distance(p: &V, a: &V, b: &V, c: &V) -> f64 {
+    let w = point_triangle(p, a, b, c);
+    (p - (a * w[0] + b * w[1] + c * w[2])).norm()
+}
+
 /// The distance between segment `pq` and triangle `abc`: zero where they cross, else
 /// attained on an end of the segment or an edge of the triangle.
 pub fn segment_triangle(p: &V, q: &V, a: &V, b: &V, c: &V) -> f64 {
     if segment_crosses_triangle(p, q, a, b, c) {
         return 0.0;
     }
-    let to_triangle = |x: &V| {
-        let w = point_triangle(x, a, b, c);
-        (x - (a * w[0] + b * w[1] + c * w[2])).norm()
-    };
-    let mut d = to_triangle(p).min(to_triangle(q));
+    let mut d = point_triangle_distance(p, a, b, c).min(point_triangle_distance(q, a, b, c));
     for (e0, e1) in [(a, b), (b, c), (c, a)] {
         let (s, t) = segment_segment(p, q, e0, e1);
         d = d.min((p + (q - p) * s - (e0 + (e1 - e0) * t)).norm());

@@ -173,7 +173,6 @@ impl Elastic {
             }
             report.min_volume_ratio = report.min_volume_ratio.min(j);
         }
-        let js: Vec<f64> = kinematics.iter().map(|k| k.1).collect();
         // Per-element coefficient of `J_e` in the volumetric energy's first derivative, and
         // of the volumetric energy itself when it is element-wise.
         let mut pressure = vec![0.0; tet_count];
@@ -181,7 +180,7 @@ impl Elastic {
         match self.formulation {
             Formulation::Standard => {
                 for t in 0..tet_count {
-                    let (u, du, _) = m.volumetric(js[t]);
+                    let (u, du, _) = m.volumetric(kinematics[t].1);
                     report.energy += r.volume[t] * u;
                     pressure[t] = du;
                 }
@@ -189,7 +188,8 @@ impl Elastic {
             Formulation::NodalPressure => {
                 nodal_j = (0..self.node_count())
                     .map(|a| {
-                        let sum: f64 = self.tets_of(a).iter().map(|&t| r.volume[t as usize] * js[t as usize]).sum();
+                        let sum: f64 =
+                            self.tets_of(a).iter().map(|&t| r.volume[t as usize] * kinematics[t as usize].1).sum();
                         sum / (4.0 * r.nodal_volume[a])
                     })
                     .collect();
@@ -203,7 +203,7 @@ impl Elastic {
         }
         if m.inversion_barrier > 0.0 {
             for t in 0..tet_count {
-                let (b, db, _) = m.barrier(js[t]);
+                let (b, db, _) = m.barrier(kinematics[t].1);
                 report.energy += r.volume[t] * b;
                 pressure[t] += db;
             }

@@ -5,8 +5,8 @@
 //! them in that order: the floating-point sums are the same whatever the thread count, and
 //! a seeded run stays bit-identical across machines. The sparse factorisation stays on one
 //! thread: at the scenes' size (a factor of about a million entries) faer's parallel
-//! factorisation was slower (the insertion took 21.7-25.2 s on two threads against 14.2 s
-//! on one).
+//! factorisation was slower (the insertion's moving phase took 21.7-25.2 s on two threads
+//! against 14.2 s on one).
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 

@@ -13,7 +13,7 @@
 //! and re-solves equilibrium from there. The first step of a sweep moves each sphere by at
 //! most `fraction` of its clearance, which always passes.
 
-use crate::distance::{point_triangle, segment_triangle};
+use crate::distance::{point_triangle_distance, segment_triangle};
 use crate::newton::{End, NewtonOptions, Workspace, minimize};
 use crate::scene::{Scene, SceneError, Sphere};
 use crate::statics::classify;
@@ -306,8 +306,7 @@ fn clearance(x: &[V], centre: usize, radius: f64, triangles: &[[usize; 3]]) -> f
 
 fn to_triangle(p: &V, x: &[V], triangle: &[usize; 3]) -> f64 {
     let [a, b, c] = triangle.map(|i| x[i]);
-    let w = point_triangle(p, &a, &b, &c);
-    (p - (a * w[0] + b * w[1] + c * w[2])).norm()
+    point_triangle_distance(p, &a, &b, &c)
 }
 
 #[cfg(test)]
