@@ -11,6 +11,7 @@
 
 use crate::hollow::{length, prefix};
 use brachyfit_fem::material::Formulation;
+use brachyfit_fem::mesh::TetMesh;
 use brachyfit_fem::scene::{Scene, Sphere};
 use brachyfit_fem::statics::classify;
 use brachyfit_fem::status::Status;
@@ -89,6 +90,11 @@ pub enum InsertionError {
     Stopped { reached: f64, status: Status, at: String },
     #[error("applicator insertion: with the applicator in place the start state is not valid ({0})")]
     Start(Status),
+    #[error(
+        "applicator insertion: spacer {spacer} of {count} starts in the {body}'s tissue at ({:.1}, {:.1}, {:.1}) mm, not in its cavity: the centreline leaves the lumen there",
+        at.x, at.y, at.z
+    )]
+    InTissue { spacer: usize, count: usize, body: String, at: V },
 }
 
 /// The spheres' paths: evenly spaced along each line, the `k`th of `n` starting at the
@@ -124,6 +130,20 @@ pub fn spacers(lines: &[SpacerLine], applicator: &[V], o: &InsertionOptions) -> 
         .collect()
 }
 
+/// How far along `line` (mm of arc length) it stays out of `mesh`'s tissue, sampled every
+/// `step` mm from its start: the length of a meshed cavity along its centreline. A thin
+/// canal's closed end can come out of decimation shorter than its centreline, and a spacer
+/// started in the tissue beyond it would pinch the end between itself and its neighbour.
+pub fn open_length(line: &[V], mesh: &TetMesh, step: f64) -> f64 {
+    let total = length(line);
+    let samples = (total / step).ceil() as usize;
+    (0..=samples)
+        .map(|k| (k as f64 * step).min(total))
+        .take_while(|&s| !mesh.contains(&at_length(line, s)))
+        .last()
+        .unwrap_or(0.0)
+}
+
 /// The point at arc length `s` along `line` (clamped to its ends).
 pub fn at_length(line: &[V], s: f64) -> V {
     *prefix(line, s.max(0.0)).last().expect("a centreline has points")
@@ -149,6 +169,15 @@ pub fn insert(
     applicator: &brachyfit_fem::scene::RigidSurface,
     o: &InsertionOptions,
 ) -> Result<Inserted, InsertionError> {
+    // Spheres only push surfaces: one started in the tissue would open nothing, and pinch
+    // the wall it reaches between itself and a neighbour in the cavity.
+    for b in &scene.bodies {
+        let mesh = TetMesh { nodes: b.start_positions().to_vec(), tets: b.mesh.tets.clone() };
+        if let Some(k) = motions.iter().position(|m| mesh.contains(&m.from.center)) {
+            let (count, body, at) = (motions.len(), b.name.clone(), motions[k].from.center);
+            return Err(InsertionError::InTissue { spacer: k + 1, count, body, at });
+        }
+    }
     let mut opening = scene.clone();
     opening.contact.distance = o.contact_distance;
     for b in &mut opening.bodies {
@@ -237,6 +266,18 @@ mod tests {
 
     fn near_line(x: &V, line: &[V], radius: f64) -> bool {
         to_polyline(x, line) <= radius
+    }
+
+    /// A line out of a hollow ball's centre is open as far as the lumen's faceted wall.
+    #[test]
+    fn a_cavity_is_open_up_to_its_wall() {
+        let shell = brachyfit_fem::generate::spherical_shell(10.0, 20.0, 6, 3);
+        let line = [V::zeros(), V::new(0.0, 10.0, 10.0), V::new(0.0, 20.0, 20.0)];
+        let open = open_length(&line, &shell, 0.25);
+        // The wall's facets sag inwards by under 0.2 mm at this resolution.
+        assert!((9.5..10.0).contains(&open), "open for {open} mm");
+        // Started in the tissue, a line is open for nothing.
+        assert_eq!(open_length(&[V::new(0.0, 0.0, 15.0), V::new(0.0, 0.0, 30.0)], &shell, 0.25), 0.0);
     }
 
     #[test]

@@ -4,8 +4,8 @@
 //! placement.
 //!
 //! The planning contours come from a model the optimised one does not contain: the organs
-//! meshed from contours sampled on 1 mm slices (the diagnostic scan has 4 mm) at half again
-//! the resolution, a cervix shrunk as by tumour regression, and parameters written nowhere.
+//! meshed from contours sampled on 1 mm slices (the diagnostic scan has 4 mm), a cervix
+//! shrunk as by tumour regression, and parameters written nowhere.
 //! So no parameter setting reproduces both organs and a trade-off appears, as in the study.
 //! The `consistent` case instead takes its target from the optimised model itself at known
 //! parameters (written to `truth.toml`), so that a test can check the optimiser finds them.
@@ -52,6 +52,9 @@ pub struct Phantom {
 }
 
 /// The built-in phantoms, modelled on the study's three placements, and `consistent`.
+/// Their hidden loads are moderate: on the Venezia placements, forces near 50 N with the
+/// padding pressing the wall took the placement simulation 280-700 Newton iterations, or
+/// ended with the bladder's volume unreached; these take 55-100.
 pub fn phantoms() -> Vec<Phantom> {
     let p1 = |name, description, ovoid_diameter, truth| Phantom {
         name,
@@ -74,9 +77,9 @@ pub fn phantoms() -> Vec<Phantom> {
             "patient 1, Venezia applicator, 26 mm ovoids without cap, tandem 60 mm at 30 degrees",
             26.0,
             Params {
-                force: [0.0, 25.0, -40.0],
+                force: [0.0, 15.0, -25.0],
                 vagina_uterus_modulus: 0.08,
-                padding: [0.0, 12.0, 16.0, 0.0],
+                padding: [0.0, 10.0, 12.0, 0.0],
                 bladder_modulus: 0.3,
                 bladder_volume: 6.0,
             },
@@ -106,10 +109,10 @@ pub fn phantoms() -> Vec<Phantom> {
             field_of_view_shift: V::new(0.0, 6.0, 16.0),
             regression: 0.7,
             truth: Params {
-                force: [20.0, 60.0, -80.0],
-                vagina_uterus_modulus: 0.04,
-                padding: [0.0, 20.0, 10.0, 10.0],
-                bladder_modulus: 0.25,
+                force: [5.0, 20.0, -30.0],
+                vagina_uterus_modulus: 0.07,
+                padding: [0.0, 12.0, 8.0, 0.0],
+                bladder_modulus: 0.3,
                 bladder_volume: 8.0,
             },
             consistent: false,
@@ -246,10 +249,7 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
     } else {
         let regressed = p.regressed(&anatomy);
         let fine = Grid::axis_aligned([288, 288, 96], [0.625, 0.625, 1.0], diagnostic.grid.world(V::zeros()));
-        let mut fine_options = o.clone();
-        fine_options.organs.vagina_uterus_vertices = o.organs.vagina_uterus_vertices * 3 / 2;
-        fine_options.organs.bladder_vertices = o.organs.bladder_vertices * 3 / 2;
-        (regressed.labels(&fine), fine_options)
+        (regressed.labels(&fine), o.clone())
     };
     let stage = |what: &str| tracing::debug!(seconds = started.elapsed().as_secs_f64(), "phantom: {what}");
     stage("label maps");

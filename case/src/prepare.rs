@@ -7,7 +7,7 @@ use crate::bundle::{Bundle, FORMAT, Report, Targets};
 use crate::definition::Case;
 use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, length, prefix};
-use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, spacers};
+use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, open_length, spacers};
 use crate::meshing::{Meshed, MeshingError, fill, mesh_decimated};
 use crate::organs::{
     OrganOptions, VAGINA_UTERUS, bladder_boundary, bladder_mesh, cavity, vagina_uterus_boundary, vagina_uterus_mesh,
@@ -212,9 +212,20 @@ pub fn assemble(
     let a = applicator;
     let stem_length = (a.stem - a.tandem_base).norm();
     let up = (a.tandem_base - a.stem).try_normalize(1e-9).unwrap_or_else(V::z);
+    // The tandem's spacers start in the canal as meshed, short of its closed end by its
+    // radius, where the decimated wall may be.
+    let open = open_length(&canal, &vu_mesh, 0.25);
+    let full = length(&canal);
+    if open < 0.5 * full {
+        return Err(PrepareError::Bad(format!(
+            "the meshed uterine canal is open for only {open:.1} mm of its {full:.1} mm: the tandem's spacers have no room to start in"
+        )));
+    }
+    if open < full {
+        tracing::info!("the meshed uterine canal closes {:.1} mm short of its centreline's end", full - open);
+    }
     let mut lines = vec![
-        // Short of the canal's closed end by its radius, where the decimated wall may be.
-        SpacerLine { from: prefix(&canal, length(&canal) - o.canal_radius), to: [a.tandem_base, a.tandem_tip] },
+        SpacerLine { from: prefix(&canal, open - o.canal_radius), to: [a.tandem_base, a.tandem_tip] },
         SpacerLine { from: prefix(&down, stem_length), to: [a.tandem_base, a.stem] },
     ];
     // An ovoid's spacers start at the heights they end at, so that they open the lumen

@@ -172,6 +172,29 @@ impl TetMesh {
             .collect()
     }
 
+    /// Whether `p` lies in one of the tetrahedra (on a face counts as in): in the tissue,
+    /// not in a lumen or outside.
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..self.tets.len()).any(|t| {
+            let x = self.corners(t);
+            let outside_box = (0..3).any(|a| {
+                let (lo, hi) =
+                    x.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), c| (l.min(c[a]), h.max(c[a])));
+                p[a] < lo || p[a] > hi
+            });
+            if outside_box {
+                return false;
+            }
+            // In when `p` put in place of each corner leaves the volume's sign unchanged.
+            let v = tet_volume(x);
+            (0..4).all(|k| {
+                let mut y = x;
+                y[k] = p;
+                tet_volume(y) * v >= 0.0
+            })
+        })
+    }
+
     /// The volume its lumens enclose (mm^3): what a bladder holds at rest.
     pub fn lumen_volume(&self) -> f64 {
         self.surfaces().iter().filter(|s| s.is_lumen()).map(|s| -s.signed_volume).sum()
@@ -224,6 +247,15 @@ fn connected_components(triangles: &[[u32; 3]], node_count: usize) -> Vec<Vec<[u
 mod tests {
     use super::*;
     use crate::generate;
+
+    #[test]
+    fn a_point_is_in_a_shell_s_tissue_only_between_its_walls() {
+        let mesh = generate::spherical_shell(10.0, 20.0, 6, 3);
+        for (r, inside) in [(0.0, false), (9.0, false), (15.0, true), (19.0, true), (21.0, false)] {
+            let p = Vector3::new(r * 0.6, r * 0.0, r * 0.8);
+            assert_eq!(mesh.contains(&p), inside, "radius {r}");
+        }
+    }
 
     #[test]
     fn a_shell_has_an_outer_wall_and_a_lumen() {
