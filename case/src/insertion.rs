@@ -280,6 +280,34 @@ mod tests {
         assert_eq!(open_length(&[V::new(0.0, 0.0, 15.0), V::new(0.0, 0.0, 30.0)], &shell, 0.25), 0.0);
     }
 
+    /// A spacer that would start in the tissue is refused by name before anything moves.
+    #[test]
+    fn a_spacer_started_in_tissue_is_named() {
+        use brachyfit_fem::material::{Material, Model};
+        let shell = brachyfit_fem::generate::spherical_shell(10.0, 20.0, 6, 3);
+        let body = brachyfit_fem::scene::Body::new("ball", shell, Material::new(Model::Corotational, 0.01, 0.45));
+        let scene = Scene { bodies: vec![body], ..Default::default() };
+        let sphere = |z: f64| Sphere { center: V::new(0.0, 0.0, z), radius: 0.05 };
+        let motions = [
+            Motion { from: sphere(0.0), to: Sphere { radius: 1.0, ..sphere(1.0) } },
+            Motion { from: sphere(15.0), to: Sphere { radius: 1.0, ..sphere(5.0) } },
+        ];
+        let applicator = brachyfit_fem::scene::RigidSurface {
+            name: "applicator".into(),
+            vertices: vec![V::zeros(), V::x(), V::y()],
+            triangles: vec![[0, 1, 2]],
+        };
+        match insert(&scene, &motions, &applicator, &InsertionOptions::default()) {
+            Err(e @ InsertionError::InTissue { spacer: 2, count: 2, .. }) => {
+                assert!(
+                    e.to_string().contains("spacer 2 of 2 starts in the ball's tissue at (0.0, 0.0, 15.0) mm"),
+                    "{e}"
+                )
+            }
+            other => panic!("{:?}", other.map(|i| i.sweep.status)),
+        }
+    }
+
     #[test]
     fn spacers_cover_the_applicator_and_start_on_the_centreline() {
         let pose = crate::applicator::Pose { base: V::zeros(), up: V::z(), bend: -V::y() };

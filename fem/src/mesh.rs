@@ -252,7 +252,7 @@ mod tests {
     fn a_point_is_in_a_shell_s_tissue_only_between_its_walls() {
         let mesh = generate::spherical_shell(10.0, 20.0, 6, 3);
         for (r, inside) in [(0.0, false), (9.0, false), (15.0, true), (19.0, true), (21.0, false)] {
-            let p = Vector3::new(r * 0.6, r * 0.0, r * 0.8);
+            let p = Vector3::new(0.6, 0.0, 0.8) * r;
             assert_eq!(mesh.contains(&p), inside, "radius {r}");
         }
     }
