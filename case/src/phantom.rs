@@ -14,7 +14,7 @@ use crate::anatomy::{Anatomy, diagnostic_grid, planning_grid};
 use crate::applicator::{Design, Pose};
 use crate::file::{FileError, error};
 use crate::grid::{Convention, Grid, LabelMap};
-use crate::prepare::{Applicator, OrganLabels, PrepareError, PrepareOptions, assemble, mesh_organs};
+use crate::prepare::{Applicator, OrganLabels, PrepareError, PrepareOptions, assemble, join, mesh_organs};
 use crate::simulate::{Params, simulate};
 use crate::surface::outer_wall;
 use crate::transform::apply;
@@ -53,8 +53,8 @@ pub struct Phantom {
 
 /// The built-in phantoms, modelled on the study's three placements, and `consistent`.
 /// Their hidden loads are moderate: on the Venezia placements, forces near 50 N with the
-/// padding pressing the wall took the placement simulation 280-700 Newton iterations, or
-/// ended with the bladder's volume unreached; these take 55-100.
+/// padding pressing the wall took the placement simulation 280-1,800 Newton iterations,
+/// or ended with the bladder's volume unreached; these take 55-100.
 pub fn phantoms() -> Vec<Phantom> {
     let p1 = |name, description, ovoid_diameter, truth| Phantom {
         name,
@@ -294,7 +294,7 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
             return Err(PhantomError::Simulation(p.name.into(), outcome.status.to_string()));
         }
         stage("placement simulated");
-        let planning = cavity.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        let planning = join(cavity);
         Ok((assembled, truth, outcome, planning))
     })?;
     for (k, label) in [(1usize, 2u16), (0, 1)] {

@@ -131,7 +131,7 @@ pub fn mesh_organs(
 }
 
 /// A scoped thread's result, its panic carried on.
-fn join<T>(h: std::thread::ScopedJoinHandle<'_, T>) -> T {
+pub(crate) fn join<T>(h: std::thread::ScopedJoinHandle<'_, T>) -> T {
     h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic))
 }
 
