@@ -567,31 +567,38 @@ impl Contact {
             for k in 0..c.len {
                 g.fixed_rows_mut::<3>(3 * k).copy_from(&(u * c.weights[k]));
             }
-            let h = match curvature {
-                Curvature::Projected => g * g.transpose() * (self.kappa * ddb * c.mollify(x).0),
-                Curvature::Exact => {
-                    let local: Vec<V> = c.nodes[..c.len].iter().map(|&n| x[n as usize]).collect();
-                    let hd = match c.normal {
-                        Some(_) => Matrix12::zeros(),
-                        None => distance_hessian(&local, &c.weights[..c.len], &c.free_directions())
-                            .unwrap_or_else(Matrix12::zeros),
-                    };
-                    let barrier_hessian = (g * g.transpose() * ddb + hd * db) * self.kappa;
-                    match c.mollifier_derivatives(x) {
-                        None => barrier_hessian,
-                        Some((m, gm, hm)) => {
-                            barrier_hessian * m
-                                + (g * gm.transpose() + gm * g.transpose()) * (self.kappa * db)
-                                + hm * (self.kappa * b)
-                        }
+            let projected = || g * g.transpose() * (self.kappa * ddb * c.mollify(x).0);
+            let exact = || {
+                let local: Vec<V> = c.nodes[..c.len].iter().map(|&n| x[n as usize]).collect();
+                let hd = match c.normal {
+                    Some(_) => Matrix12::zeros(),
+                    None => distance_hessian(&local, &c.weights[..c.len], &c.free_directions())
+                        .unwrap_or_else(Matrix12::zeros),
+                };
+                let barrier_hessian = (g * g.transpose() * ddb + hd * db) * self.kappa;
+                match c.mollifier_derivatives(x) {
+                    None => barrier_hessian,
+                    Some((m, gm, hm)) => {
+                        barrier_hessian * m
+                            + (g * gm.transpose() + gm * g.transpose()) * (self.kappa * db)
+                            + hm * (self.kappa * b)
                     }
                 }
+            };
+            let (h, second) = match curvature {
+                Curvature::Projected => (projected(), None),
+                Curvature::Exact => (exact(), None),
+                Curvature::Both => (exact(), Some(projected())),
             };
             for k in 0..c.len {
                 for l in 0..c.len {
                     let (a, b) = (c.nodes[k] as usize, c.nodes[l] as usize);
                     if a < b || (a == b && k == l) {
-                        sink.add(a, b, &h.fixed_view::<3, 3>(3 * k, 3 * l).into_owned());
+                        let block = h.fixed_view::<3, 3>(3 * k, 3 * l).into_owned();
+                        match &second {
+                            Some(p) => sink.add_both(a, b, &block, &p.fixed_view::<3, 3>(3 * k, 3 * l).into_owned()),
+                            None => sink.add(a, b, &block),
+                        }
                     }
                 }
             }

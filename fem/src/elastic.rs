@@ -21,6 +21,13 @@ pub type Matrix12 = SMatrix<f64, 12, 12>;
 pub trait HessianSink {
     fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>);
 
+    /// A block whose exact and projected curvatures differ, from a `Curvature::Both`
+    /// evaluation: sinks that keep both Hessians take each, the others the exact one.
+    fn add_both(&mut self, a: usize, b: usize, exact: &Matrix3<f64>, projected: &Matrix3<f64>) {
+        let _ = projected;
+        self.add(a, b, exact);
+    }
+
     /// `weight g g^T`, with `g` given by node in increasing order; `key` names the term (the
     /// node whose pressure it is), for sinks that keep such terms apart.
     fn add_rank_one(&mut self, key: usize, vector: &[(usize, Vector3<f64>)], weight: f64) {
@@ -49,6 +56,10 @@ pub enum Curvature {
     /// The true Hessian: positive semi-definite at a stable equilibrium, so it factors there
     /// and Newton converges quadratically.
     Exact,
+    /// Both in one pass (`HessianSink::add_both`): where the exact Hessian proves indefinite,
+    /// the trust region needs the projected one as well, and a second evaluation for it was
+    /// a fifth of the assembly time.
+    Both,
 }
 
 pub struct Elastic {
@@ -216,7 +227,8 @@ impl Elastic {
             let p = if with_gradient { (p_dev + cofactor(f) * pressure[t]) * r.volume[t] } else { Matrix3::zeros() };
             (psi, p)
         });
-        let stiffness: Vec<Matrix12> = match hessian.as_ref() {
+        // Each element's exact stiffness, and its projection where both are asked for.
+        let stiffness: Vec<(Matrix12, Option<Matrix12>)> = match hessian.as_ref() {
             Some(&(_, _, curvature)) => crate::parallel::map(tet_count, |t| {
                 let (_, j, svd) = &kinematics[t];
                 let svd = svd.as_ref().expect("an evaluation with a Hessian has the SVDs");
@@ -228,8 +240,11 @@ impl Elastic {
                     curvature_j += m.volumetric(volume.psi).2;
                 }
                 d.hessian += curvature_j * volume.gradient * volume.gradient.transpose();
+                let g = self.shape_gradients(t);
                 let h = d.hessian_f(svd, curvature == Curvature::Projected) * r.volume[t];
-                expand(&h, &self.shape_gradients(t))
+                let projected =
+                    (curvature == Curvature::Both).then(|| expand(&(d.hessian_f(svd, true) * r.volume[t]), &g));
+                (expand(&h, &g), projected)
             }),
             None => Vec::new(),
         };
@@ -242,13 +257,23 @@ impl Elastic {
                     grad[nodes[k] as usize] += p * g[k];
                 }
             }
-            let (Some((sink, offset, _)), Some(k12)) = (hessian.as_mut(), stiffness.get(t)) else { continue };
+            let (Some((sink, offset, _)), Some((k12, projected))) = (hessian.as_mut(), stiffness.get(t)) else {
+                continue;
+            };
             for a in 0..4 {
                 for b in 0..4 {
                     let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
                     if na <= nb {
                         let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
-                        sink.add(na + *offset, nb + *offset, &block);
+                        match projected {
+                            Some(p) => sink.add_both(
+                                na + *offset,
+                                nb + *offset,
+                                &block,
+                                &p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned(),
+                            ),
+                            None => sink.add(na + *offset, nb + *offset, &block),
+                        }
                     }
                 }
             }

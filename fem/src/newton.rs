@@ -231,8 +231,13 @@ pub fn minimize(
         ws.stats.contact += t0.elapsed();
         let t1 = Instant::now();
         let pattern = ws.pattern(system, &constraints);
-        let curvature = if exact { Curvature::Exact } else { Curvature::Projected };
-        let mut matrix = Matrix::new(&system.dofs, &pattern);
+        // The projected Hessian comes along with the exact one: the trust region needs it
+        // whenever the exact one proves indefinite.
+        let (curvature, mut matrix) = if exact {
+            (Curvature::Both, Matrix::with_projected(&system.dofs, &pattern))
+        } else {
+            (Curvature::Projected, Matrix::new(&system.dofs, &pattern))
+        };
         let eval = system.evaluate(x, constraints, load, inertia, Some((&mut matrix, curvature)));
         ws.stats.assembly += t1.elapsed();
         ws.stats.iterations += 1;
@@ -257,7 +262,7 @@ pub fn minimize(
         // only contact holds; if that fails, it is indefinite here. (Shifting it further,
         // Levenberg-Marquardt style, up to 1e-2 of the diagonal, cost a third more
         // factorisations on the study-size scene and did not help at twice its size.)
-        let factored = if curvature == Curvature::Exact && exact_wait == 0 {
+        let factored = if exact && exact_wait == 0 {
             ws.stats.exact_attempts += 1;
             ws.factorizer.factor(&pattern, &matrix.values, 1e-8, 1e-8).ok()
         } else {
@@ -269,22 +274,13 @@ pub fn minimize(
         let (factor, shift) = match factored {
             Some(f) => f,
             None => {
-                if curvature == Curvature::Exact {
+                if let Some(projected) = matrix.projected.take() {
                     if exact_wait == 0 {
                         ws.stats.exact_fallbacks += 1;
                         exact_wait = exact_backoff;
                         exact_backoff = (2 * exact_backoff).min(16);
                     }
-                    indefinite = Some(std::mem::replace(&mut matrix.values, vec![0.0; pattern.nonzeros()]));
-                    let t = Instant::now();
-                    system.evaluate(
-                        x,
-                        eval.constraints.clone(),
-                        load,
-                        inertia,
-                        Some((&mut matrix, Curvature::Projected)),
-                    );
-                    ws.stats.assembly += t.elapsed();
+                    indefinite = Some(std::mem::replace(&mut matrix.values, projected));
                     used = Model::TrustRegion;
                 }
                 match ws.factorizer.factor(&pattern, &matrix.values, 0.0, 1e4) {
@@ -340,7 +336,7 @@ pub fn minimize(
         // The exact model's prediction of the energy's change, for the trust region's ratio.
         let mut predicted: Option<(f64, f64, f64)> = None;
         if let Some(values) = indefinite {
-            let exact = Matrix { dofs: &system.dofs, pattern: &pattern, values, missed: 0 };
+            let exact = Matrix { dofs: &system.dofs, pattern: &pattern, values, projected: None, missed: 0 };
             let newton_length = g.iter().zip(&step).map(|(a, b)| -a * b).sum::<f64>().max(0.0).sqrt();
             let r = *radius.get_or_insert(4.0 * newton_length);
             let mut hessian = |p: &[f64], out: &mut [f64]| {
@@ -469,7 +465,7 @@ pub fn minimize(
             residual,
             contacts = eval.constraints.len(),
             worst_node = worst_node(system, &eval.gradient),
-            tried_exact = curvature == Curvature::Exact,
+            tried_exact = exact,
             model = ?used,
             cg = ?cg,
             radius,

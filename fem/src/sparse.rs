@@ -69,6 +69,11 @@ impl Dofs {
     pub fn is_free(&self, global: usize) -> bool {
         self.index[global] != FIXED
     }
+
+    /// Whether any component of `node` is free.
+    pub fn moves(&self, node: usize) -> bool {
+        self.index[3 * node..3 * node + 3].iter().any(|&i| i != FIXED)
+    }
 }
 
 /// Upper-triangular CSC pattern of the free components, then of the extra unknowns of the
@@ -166,13 +171,20 @@ pub struct Matrix<'a> {
     pub dofs: &'a Dofs,
     pub pattern: &'a Pattern,
     pub values: Vec<f64>,
+    /// The projected Hessian beside the exact one in `values`, for `Curvature::Both`.
+    pub projected: Option<Vec<f64>>,
     /// Blocks that fell outside the pattern: a bug in whoever declared the pattern.
     pub missed: usize,
 }
 
 impl<'a> Matrix<'a> {
     pub fn new(dofs: &'a Dofs, pattern: &'a Pattern) -> Matrix<'a> {
-        Matrix { dofs, pattern, values: vec![0.0; pattern.nonzeros()], missed: 0 }
+        Matrix { dofs, pattern, values: vec![0.0; pattern.nonzeros()], projected: None, missed: 0 }
+    }
+
+    /// A matrix that also keeps the projected Hessian of a `Curvature::Both` evaluation.
+    pub fn with_projected(dofs: &'a Dofs, pattern: &'a Pattern) -> Matrix<'a> {
+        Matrix { projected: Some(vec![0.0; pattern.nonzeros()]), ..Matrix::new(dofs, pattern) }
     }
 
     /// `y = A x` over the free components, with the rank-one terms' unknowns eliminated:
@@ -210,14 +222,18 @@ impl<'a> Matrix<'a> {
 
     fn add_entry(&mut self, row: usize, col: usize, value: f64) {
         match self.pattern.position(row.min(col), row.max(col)) {
-            Some(k) => self.values[k] += value,
+            Some(k) => {
+                self.values[k] += value;
+                if let Some(p) = &mut self.projected {
+                    p[k] += value;
+                }
+            }
             None => self.missed += 1,
         }
     }
-}
 
-impl HessianSink for Matrix<'_> {
-    fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
+    /// Adds `m` to the exact values and `projected` (or `m` again) to the projected ones.
+    fn scatter(&mut self, a: usize, b: usize, m: &Matrix3<f64>, projected: Option<&Matrix3<f64>>) {
         // Upper triangle: rows from the lower node, columns from the higher. A node's free
         // components are consecutive unknowns, so each column holds them as one run of rows:
         // one search per column.
@@ -242,10 +258,24 @@ impl HessianSink for Matrix<'_> {
                     self.missed += 1;
                     break;
                 }
-                self.values[k] += if transposed { m[(j, i)] } else { m[(i, j)] };
+                let (r0, c0) = if transposed { (j, i) } else { (i, j) };
+                self.values[k] += m[(r0, c0)];
+                if let Some(p) = &mut self.projected {
+                    p[k] += projected.unwrap_or(m)[(r0, c0)];
+                }
                 k += 1;
             }
         }
+    }
+}
+
+impl HessianSink for Matrix<'_> {
+    fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>) {
+        self.scatter(a, b, m, None);
+    }
+
+    fn add_both(&mut self, a: usize, b: usize, exact: &Matrix3<f64>, projected: &Matrix3<f64>) {
+        self.scatter(a, b, exact, Some(projected));
     }
 
     fn add_rank_one(&mut self, key: usize, vector: &[(usize, Vector3<f64>)], weight: f64) {
@@ -547,7 +577,7 @@ mod tests {
         let (values, dense, _) = rank_one_system(&dofs, &pattern, 0.0);
         let x: Vec<f64> = (0..8).map(|i| (i as f64 * 0.7).sin() + 0.3).collect();
         let mut y = vec![0.0; 8];
-        Matrix { dofs: &dofs, pattern: &pattern, values: values.clone(), missed: 0 }.multiply(&x, &mut y);
+        Matrix { values: values.clone(), ..Matrix::new(&dofs, &pattern) }.multiply(&x, &mut y);
         let expected = &dense * nalgebra::DVector::from_vec(x.clone());
         for i in 0..8 {
             assert!((y[i] - expected[i]).abs() < 1e-12, "multiply {i}");

@@ -128,6 +128,10 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
                 let shortfall = system.lumens.iter().map(|l| (l.target - system.lumen_volume(l, &trial)).abs()).sum();
                 return finish(Status::Infeasible { shortfall }, trial, &lambdas, &rhos, &ws, increments);
             }
+            Increment::Stuck(end) => {
+                let status = Status::NotConverged { residual: end.residual() };
+                return finish(status, trial, &lambdas, &rhos, &ws, increments);
+            }
             Increment::Failed(end) => {
                 if let End::Deadline { residual } = end {
                     let seconds = started.elapsed().as_secs_f64();
@@ -144,7 +148,7 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
                     );
                 }
                 if step / 2.0 < min_step {
-                    let status = match blocked_shortfall(system, &trial) {
+                    let status = match blocked_shortfall(system, &trial, &load) {
                         Some(shortfall) => Status::Infeasible { shortfall },
                         None => Status::NotConverged { residual: end.residual() },
                     };
@@ -163,17 +167,30 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
     finish(status, x, &lambdas, &rhos, &ws, increments)
 }
 
-/// If a lumen is short of its final target by more than 1% while its body is in contact, the
-/// total shortfall (mm^3): the surroundings hold the wall, whatever the solver does.
-fn blocked_shortfall(system: &System, x: &[V]) -> Option<f64> {
+/// The total shortfall (mm^3) of the lumens short of their final target by more than 1% that
+/// their surroundings hold back: where the contact forces on the wall resist at least half of
+/// the lumen pressure's push along the volume's gradient. A lumen short for any other reason
+/// (the wall's own stiffness balances the pressure, or nothing balances it yet) is a solver
+/// that did not converge, not an infeasible target. Contact only pushes, so a lumen that must
+/// shrink is held back only by something inside it.
+fn blocked_shortfall(system: &System, x: &[V], load: &Load) -> Option<f64> {
     let constraints = system.contact.constraints(x);
+    let mut contact = vec![V::zeros(); system.node_count];
+    system.contact.add_gradient(&constraints, x, &mut contact);
     let mut total = 0.0;
-    for lumen in &system.lumens {
-        let short = (lumen.target - system.lumen_volume(lumen, x)).abs();
-        let nodes = system.body_nodes(lumen.body);
-        let held = constraints.iter().any(|c| c.nodes[..c.len].iter().any(|&n| nodes.contains(&(n as usize))));
-        if short > 0.01 * lumen.target.abs().max(1.0) && held {
-            total += short;
+    for (lumen, vl) in system.lumens.iter().zip(&load.volumes) {
+        let volume = system.lumen_volume(lumen, x);
+        let short = lumen.target - volume;
+        let pressure = vl.lambda - vl.rho * (volume - vl.target);
+        if !(short.abs() > 0.01 * lumen.target.abs().max(1.0)) || short * pressure <= 0.0 {
+            continue;
+        }
+        let gradient = system.lumen_volume_gradient(lumen, x);
+        let push: f64 = gradient.iter().map(|g| g.norm_squared()).sum::<f64>() * pressure.abs();
+        // The contact energy's gradient along the volume's: how hard the contacts push back.
+        let resisted: f64 = contact.iter().zip(&gradient).map(|(c, g)| c.dot(g)).sum::<f64>() * pressure.signum();
+        if resisted >= 0.5 * push {
+            total += short.abs();
         }
     }
     (total > 0.0).then_some(total)
@@ -198,6 +215,8 @@ pub fn classify(system: &System, x: &[V]) -> Option<Status> {
 enum Increment {
     Done(f64),
     Failed(End),
+    /// Failed where smaller increments cannot help, with the volume short but not held back.
+    Stuck(End),
     Infeasible,
 }
 
@@ -221,14 +240,19 @@ fn increment(
         let end = minimize(system, x, load, None, newton, ws);
         let End::Converged { residual } = end else {
             // Once the pressure has been raised, a solve that fails with the volume still short
-            // is the wall pressed against what surrounds it: smaller increments cannot help.
+            // has failed at the full load after a converged round: smaller increments would
+            // only repeat it. Infeasible if the surroundings hold the wall back, else not
+            // converged.
             let short = system
                 .lumens
                 .iter()
                 .zip(&load.volumes)
                 .any(|(l, v)| (system.lumen_volume(l, x) - v.target).abs() > v.allowed);
             if last && round > 0 && short && !matches!(end, End::Deadline { .. } | End::NonFinite) {
-                return Increment::Infeasible;
+                return match blocked_shortfall(system, x, load) {
+                    Some(_) => Increment::Infeasible,
+                    None => Increment::Stuck(end),
+                };
             }
             return Increment::Failed(end);
         };

@@ -211,6 +211,10 @@ impl System {
         }
         let mut pairs = self.base_pairs.clone();
         Contact::node_pairs(constraints, &mut pairs);
+        // A pair with a rigid node adds no entry: keeping it out keeps the pattern, and with
+        // it the symbolic analysis, unchanged while the organs slide over rigid surfaces
+        // (on the study-size scene 41 of 42 analyses were of an identical matrix pattern).
+        pairs.retain(|&(a, b)| self.dofs.moves(a as usize) && self.dofs.moves(b as usize));
         pairs.sort_unstable();
         pairs.dedup();
         pairs
@@ -218,6 +222,19 @@ impl System {
 
     pub fn lumen_volume(&self, lumen: &Lumen, x: &[V]) -> f64 {
         -enclosed_volume(x, &lumen.triangles)
+    }
+
+    /// The lumen volume's gradient by node (zero off its wall).
+    pub fn lumen_volume_gradient(&self, lumen: &Lumen, x: &[V]) -> Vec<V> {
+        let mut gv = vec![V::zeros(); self.node_count];
+        for t in &lumen.triangles {
+            let [i, j, k] = t.map(|n| n as usize);
+            // d(-x_i . (x_j x x_k) / 6)
+            gv[i] -= x[j].cross(&x[k]) / 6.0;
+            gv[j] -= x[k].cross(&x[i]) / 6.0;
+            gv[k] -= x[i].cross(&x[j]) / 6.0;
+        }
+        gv
     }
 
     /// The full load at the end of a solve, with the volumes held by the penalty alone (no
@@ -330,14 +347,7 @@ impl System {
         for (lumen, vl) in self.lumens.iter().zip(&load.volumes) {
             let v = self.lumen_volume(lumen, x);
             let c = v - vl.target;
-            let mut gv = vec![V::zeros(); self.node_count];
-            for t in &lumen.triangles {
-                let [i, j, k] = t.map(|n| n as usize);
-                // d(-x_i . (x_j x x_k) / 6)
-                gv[i] -= x[j].cross(&x[k]) / 6.0;
-                gv[j] -= x[k].cross(&x[i]) / 6.0;
-                gv[k] -= x[i].cross(&x[j]) / 6.0;
-            }
+            let gv = self.lumen_volume_gradient(lumen, x);
             let coefficient = vl.rho * c - vl.lambda;
             for (g, d) in gradient.iter_mut().zip(&gv) {
                 *g += d * coefficient;
@@ -379,30 +389,39 @@ fn add_volume_curvature(
     curvature: Curvature,
 ) {
     let [i, j, k] = t.map(|n| n as usize);
-    let p = match curvature {
-        Curvature::Exact => {
-            // d^2 (x_i . x_j x x_k) / dx_i dx_j = -[x_k]x, and cyclically.
-            let mut h = Matrix9::zeros();
-            for (a, b, c) in [(0, 1, k), (1, 2, i), (2, 0, j)] {
-                let m = -(x[c] - origin).cross_matrix() * (-coefficient / 6.0);
-                h.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&m);
-                h.fixed_view_mut::<3, 3>(3 * b, 3 * a).copy_from(&m.transpose());
-            }
-            h
+    let exact = || {
+        // d^2 (x_i . x_j x x_k) / dx_i dx_j = -[x_k]x, and cyclically.
+        let mut h = Matrix9::zeros();
+        for (a, b, c) in [(0, 1, k), (1, 2, i), (2, 0, j)] {
+            let m = -(x[c] - origin).cross_matrix() * (-coefficient / 6.0);
+            h.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&m);
+            h.fixed_view_mut::<3, 3>(3 * b, 3 * a).copy_from(&m.transpose());
         }
-        Curvature::Projected => {
-            let f = Matrix3::from_columns(&[x[i] - origin, x[j] - origin, x[k] - origin]);
-            let svd = Svd3::new(&f);
-            let mut share = SigmaDerivatives::default();
-            share.add_scaled(-coefficient / 6.0, &SigmaDerivatives::volume(&svd.sigma));
-            share.hessian_f(&svd, true)
-        }
+        h
+    };
+    let projected = || {
+        let f = Matrix3::from_columns(&[x[i] - origin, x[j] - origin, x[k] - origin]);
+        let svd = Svd3::new(&f);
+        let mut share = SigmaDerivatives::default();
+        share.add_scaled(-coefficient / 6.0, &SigmaDerivatives::volume(&svd.sigma));
+        share.hessian_f(&svd, true)
+    };
+    let (p, second) = match curvature {
+        Curvature::Exact => (exact(), None),
+        Curvature::Projected => (projected(), None),
+        Curvature::Both => (exact(), Some(projected())),
     };
     let nodes = [i, j, k];
     for a in 0..3 {
         for b in 0..3 {
             if nodes[a] < nodes[b] || a == b {
-                sink.add(nodes[a], nodes[b], &p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+                let block = p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
+                match &second {
+                    Some(q) => {
+                        sink.add_both(nodes[a], nodes[b], &block, &q.fixed_view::<3, 3>(3 * a, 3 * b).into_owned())
+                    }
+                    None => sink.add(nodes[a], nodes[b], &block),
+                }
             }
         }
     }

@@ -450,6 +450,29 @@ mod tests {
     }
 
     #[test]
+    fn a_lumen_short_of_its_volume_while_merely_touching_a_plane_is_not_converged() {
+        // A solve cut short while inflating a shell that rests on a plane: the plane holds a
+        // patch of the wall, not the volume, so the shortfall is the solver's, not the scene's.
+        let mesh = generate::spherical_shell(5.0, 6.0, 4, 1);
+        let mut b = Body::new("bladder", mesh.clone(), Material::new(Model::NeoHookean, 0.5, 0.45));
+        b.lumen_volume = Some(3.0 * mesh.lumen_volume());
+        b.fixed[0] = 0b111;
+        let bottom = mesh.nodes.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
+        let scene = Scene {
+            bodies: vec![b],
+            planes: vec![Plane { point: V::new(0.0, 0.0, bottom - 0.3), normal: V::z() }],
+            ..Default::default()
+        };
+        let mut options = StaticOptions::default();
+        options.newton.max_iterations = 3;
+        options.max_bisections = 0;
+        let sim = solve(&scene, &options).unwrap_or_else(|e| panic!("{e}"));
+        assert!(matches!(sim.status, crate::status::Status::NotConverged { .. }), "{}", sim.status);
+        let system = System::new(&scene).unwrap();
+        assert!(!system.contact.constraints(&sim.positions).is_empty(), "the wall should rest on the plane");
+    }
+
+    #[test]
     fn bad_scenes_are_errors_not_panics() {
         let mesh = generate::block([1.0, 1.0, 1.0], [1, 1, 1]);
         let mut b = Body::new("organ", mesh, Material::new(Model::NeoHookean, 1.0, 0.45));
