@@ -57,8 +57,8 @@ pub enum Curvature {
     /// and Newton converges quadratically.
     Exact,
     /// Both in one pass (`HessianSink::add_both`): where the exact Hessian proves indefinite,
-    /// the trust region needs the projected one as well, and a second evaluation for it was
-    /// a fifth of the assembly time.
+    /// the trust region needs the projected one as well, and a second evaluation for it
+    /// repeated the kinematics, the SVDs and every search for a matrix entry.
     Both,
 }
 
