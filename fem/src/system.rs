@@ -453,6 +453,39 @@ mod tests {
     }
 
     #[test]
+    fn both_curvatures_in_one_pass_equal_each_assembled_alone() {
+        // Elastic, contact and follower-pressure terms, at a state a few iterations into the
+        // study-size scene's solve, where the organs touch the rod and each other.
+        let scene = crate::generate::study_scene(0.1, crate::generate::Applicator::Rod);
+        let system = System::new(&scene).unwrap();
+        let mut options = crate::statics::StaticOptions::default();
+        options.newton.max_iterations = 8;
+        options.max_bisections = 0;
+        let x = crate::statics::solve_system(&system, &options).positions;
+        let constraints = system.contact.constraints(&x);
+        assert!(!constraints.is_empty(), "no contact to check");
+        let mut load = system.final_load();
+        for v in &mut load.volumes {
+            v.rho = 0.3;
+            v.lambda = 0.02;
+        }
+        let pattern = system.pattern(&constraints);
+        let assemble = |matrix: &mut crate::sparse::Matrix, curvature| {
+            system.evaluate(&x, constraints.clone(), &load, None, Some((matrix, curvature)));
+        };
+        let mut both = crate::sparse::Matrix::with_projected(&system.dofs, &pattern);
+        assemble(&mut both, Curvature::Both);
+        let mut exact = crate::sparse::Matrix::new(&system.dofs, &pattern);
+        assemble(&mut exact, Curvature::Exact);
+        let mut projected = crate::sparse::Matrix::new(&system.dofs, &pattern);
+        assemble(&mut projected, Curvature::Projected);
+        assert_eq!(both.missed + exact.missed + projected.missed, 0);
+        assert!(both.values == exact.values, "exact values differ");
+        assert!(both.projected.as_ref() == Some(&projected.values), "projected values differ");
+        assert!(exact.values != projected.values, "the two curvatures should differ here");
+    }
+
+    #[test]
     fn projected_volume_curvature_is_the_psd_part_of_the_exact_one() {
         let origin = V::new(0.3, -0.2, 0.1);
         let triangles = [
