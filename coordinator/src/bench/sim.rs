@@ -13,6 +13,8 @@ pub struct Row {
     /// The vagina-uterus's external force (N).
     pub force: [f64; 3],
     pub applicator: Applicator,
+    /// The components fixed at the vagina-uterus's base: "z" (the study's) or "xyz".
+    pub base_fixed: &'static str,
     pub nodes: usize,
     pub tets: usize,
     pub rigid_triangles: usize,
@@ -36,18 +38,29 @@ pub struct Row {
     pub runs: Vec<f64>,
 }
 
-pub fn run(
-    scales: &[f64],
-    repeats: usize,
-    threads: usize,
-    force: Option<[f64; 3]>,
-    applicator: Applicator,
-) -> Result<Vec<Row>> {
+/// What may vary in the bench scene.
+pub struct SceneChoice {
+    /// The vagina-uterus's external force (N); the scene's own if none.
+    pub force: Option<[f64; 3]>,
+    pub applicator: Applicator,
+    /// Fix the vagina-uterus's base in x and y as well as z.
+    pub hold_base_laterally: bool,
+}
+
+pub fn run(scales: &[f64], repeats: usize, threads: usize, choice: &SceneChoice) -> Result<Vec<Row>> {
     let mut rows = Vec::new();
+    let applicator = choice.applicator;
     for &scale in scales {
         let mut scene = study_scene(scale, applicator);
-        if let Some(f) = force {
+        if let Some(f) = choice.force {
             scene.bodies[0].force = f.into();
+        }
+        if choice.hold_base_laterally {
+            for mask in &mut scene.bodies[0].fixed {
+                if *mask != 0 {
+                    *mask = 0b111;
+                }
+            }
         }
         let system = System::new(&scene)?;
         let mut runs = Vec::new();
@@ -62,6 +75,7 @@ pub fn run(
             scale,
             force: scene.bodies[0].force.into(),
             applicator,
+            base_fixed: if choice.hold_base_laterally { "xyz" } else { "z" },
             nodes: scene.bodies.iter().map(|b| b.mesh.nodes.len()).sum(),
             tets: scene.bodies.iter().map(|b| b.mesh.tets.len()).sum(),
             rigid_triangles: scene.rigid.iter().map(|r| r.triangles.len()).sum(),
