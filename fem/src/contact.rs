@@ -595,10 +595,8 @@ impl Contact {
                     let (a, b) = (c.nodes[k] as usize, c.nodes[l] as usize);
                     if a < b || (a == b && k == l) {
                         let block = h.fixed_view::<3, 3>(3 * k, 3 * l).into_owned();
-                        match &second {
-                            Some(p) => sink.add_both(a, b, &block, &p.fixed_view::<3, 3>(3 * k, 3 * l).into_owned()),
-                            None => sink.add(a, b, &block),
-                        }
+                        let projected = second.map(|p| p.fixed_view::<3, 3>(3 * k, 3 * l).into_owned());
+                        sink.add_both(a, b, &block, projected.as_ref());
                     }
                 }
             }

@@ -21,9 +21,9 @@ pub type Matrix12 = SMatrix<f64, 12, 12>;
 pub trait HessianSink {
     fn add(&mut self, a: usize, b: usize, m: &Matrix3<f64>);
 
-    /// A block whose exact and projected curvatures differ, from a `Curvature::Both`
-    /// evaluation: sinks that keep both Hessians take each, the others the exact one.
-    fn add_both(&mut self, a: usize, b: usize, exact: &Matrix3<f64>, projected: &Matrix3<f64>) {
+    /// A block and, from a `Curvature::Both` evaluation, its projection (`None`: the same
+    /// block): sinks that keep both Hessians take each, the others the first.
+    fn add_both(&mut self, a: usize, b: usize, exact: &Matrix3<f64>, projected: Option<&Matrix3<f64>>) {
         let _ = projected;
         self.add(a, b, exact);
     }
@@ -265,15 +265,8 @@ impl Elastic {
                     let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
                     if na <= nb {
                         let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
-                        match projected {
-                            Some(p) => sink.add_both(
-                                na + *offset,
-                                nb + *offset,
-                                &block,
-                                &p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned(),
-                            ),
-                            None => sink.add(na + *offset, nb + *offset, &block),
-                        }
+                        let second = projected.map(|p| p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+                        sink.add_both(na + *offset, nb + *offset, &block, second.as_ref());
                     }
                 }
             }

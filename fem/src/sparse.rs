@@ -274,8 +274,8 @@ impl HessianSink for Matrix<'_> {
         self.scatter(a, b, m, None);
     }
 
-    fn add_both(&mut self, a: usize, b: usize, exact: &Matrix3<f64>, projected: &Matrix3<f64>) {
-        self.scatter(a, b, exact, Some(projected));
+    fn add_both(&mut self, a: usize, b: usize, exact: &Matrix3<f64>, projected: Option<&Matrix3<f64>>) {
+        self.scatter(a, b, exact, projected);
     }
 
     fn add_rank_one(&mut self, key: usize, vector: &[(usize, Vector3<f64>)], weight: f64) {

@@ -416,12 +416,8 @@ fn add_volume_curvature(
         for b in 0..3 {
             if nodes[a] < nodes[b] || a == b {
                 let block = p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
-                match &second {
-                    Some(q) => {
-                        sink.add_both(nodes[a], nodes[b], &block, &q.fixed_view::<3, 3>(3 * a, 3 * b).into_owned())
-                    }
-                    None => sink.add(nodes[a], nodes[b], &block),
-                }
+                let projected = second.map(|q| q.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+                sink.add_both(nodes[a], nodes[b], &block, projected.as_ref());
             }
         }
     }
