@@ -16,7 +16,7 @@ use crate::surface::TriSurface;
 use crate::transform::apply;
 use brachyfit_fem::material::{Material, Model};
 use brachyfit_fem::mesh::TetMesh;
-use brachyfit_fem::scene::{Body, ContactSettings, RigidSurface, Scene};
+use brachyfit_fem::scene::{ANCHORS, Body, ContactSettings, RigidSurface, STUDY_BASES, Scene};
 use nalgebra::{Matrix4, Vector3};
 
 type V = Vector3<f64>;
@@ -59,8 +59,8 @@ impl Default for PrepareOptions {
             insertion: InsertionOptions::default(),
             vaginal_wall: 1.0,
             canal_radius: 1.5,
-            fixed: [20.0, 10.0],
-            anchored: [3.0, 3.0],
+            fixed: STUDY_BASES,
+            anchored: ANCHORS,
             inversion_barrier: 0.1,
             poisson_ratio: 0.45,
             insertion_moduli: [0.001, 0.05],
@@ -159,24 +159,6 @@ fn moved(mesh: &TetMesh, m: &Matrix4<f64>) -> TetMesh {
     TetMesh { nodes: mesh.nodes.iter().map(|x| apply(m, x)).collect(), tets: mesh.tets.clone() }
 }
 
-/// Bit 2 (z, superior-inferior) for the nodes within `height` of the lowest, all three
-/// bits within `anchored` of it.
-fn fixed_base(mesh: &TetMesh, height: f64, anchored: f64) -> Vec<u8> {
-    let low = mesh.nodes.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
-    mesh.nodes
-        .iter()
-        .map(|x| {
-            if x.z < low + anchored {
-                0b111
-            } else if x.z < low + height {
-                0b100
-            } else {
-                0
-            }
-        })
-        .collect()
-}
-
 /// Moves `organs` by `transform` (diagnostic to planning) and inserts `applicator`.
 pub fn assemble(
     organs: &Organs,
@@ -191,10 +173,10 @@ pub fn assemble(
         vu_mesh.clone(),
         Material::new(Model::Corotational, o.insertion_moduli[0], o.poisson_ratio),
     );
-    vu.fixed = fixed_base(&vu_mesh, o.fixed[0], o.anchored[0]);
+    vu.fix_base(o.fixed[0], o.anchored[0]);
     let mut bl =
         Body::new("bladder", bl_mesh.clone(), Material::new(Model::NeoHookean, o.insertion_moduli[1], o.poisson_ratio));
-    bl.fixed = fixed_base(&bl_mesh, o.fixed[1], o.anchored[1]);
+    bl.fix_base(o.fixed[1], o.anchored[1]);
     let fixed_nodes = [vu.fixed.iter().filter(|&&f| f != 0).count(), bl.fixed.iter().filter(|&&f| f != 0).count()];
     let cavity = RigidSurface {
         name: "cavity".into(),

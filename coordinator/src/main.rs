@@ -238,10 +238,11 @@ enum Bench {
         /// The rigid surface in the uterine lumen.
         #[arg(long, value_enum, default_value_t = ApplicatorArg::Rod)]
         applicator: ApplicatorArg,
-        /// Also fix the vagina-uterus's base in x and y (the study fixes it in z only): the
-        /// experiment that shows its free rigid modes are what the solve crawls along.
+        /// Fix the organs' bases in z only, as the study does, without the 3 mm anchors that
+        /// every prepared scene has: the organs can then slide and turn in the axial plane,
+        /// held only by contact, and the solve crawls along that motion at some loads.
         #[arg(long)]
-        hold_base_laterally: bool,
+        study_base: bool,
     },
     /// Explicit and implicit integration over Young's modulus and time step on a hollow shell:
     /// where each diverges, against the predicted critical step (CSV and SVG in DIR).
@@ -307,7 +308,7 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Bench(Bench::Sim { scale, repeats, threads, force, applicator, hold_base_laterally }) => {
+        Command::Bench(Bench::Sim { scale, repeats, threads, force, applicator, study_base }) => {
             logging("warn");
             if let Some(s) = scale.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
                 anyhow::bail!("--scale: every multiple must be positive, got {s}");
@@ -317,7 +318,7 @@ fn run(cli: Cli) -> Result<()> {
                 Some([x, y, z]) if [x, y, z].iter().all(|c| c.is_finite()) => Some([*x, *y, *z]),
                 Some(f) => anyhow::bail!("--force: three finite components in N (FX,FY,FZ), got {f:?}"),
             };
-            let scene = bench::sim::SceneChoice { force, applicator: applicator.into(), hold_base_laterally };
+            let scene = bench::sim::SceneChoice { force, applicator: applicator.into(), study_base };
             let rows = bench::sim::run(&scale, repeats as usize, threads as usize, &scene)?;
             print!("{}", bench::sim::table(&rows));
             println!("{}", serde_json::json!({ "bench": "sim", "threads": threads, "rows": rows }));

@@ -309,10 +309,11 @@ pub fn tandem_and_ovoids() -> (Vec<Vector3<f64>>, Vec<[u32; 3]>) {
 /// A scene the size of the study's (Table 3), procedurally: a hollow vagina-uterus (1 mm
 /// wall) pushed by an external force onto a rigid applicator in its lumen, a hollow bladder (2 mm
 /// wall) filled 30% beyond its start volume against it, a rigid cavity around both, bases
-/// fixed in the superior-inferior direction. `scale` multiplies the number of tetrahedra.
+/// fixed as in every prepared scene (the study's in z, anchored over their lowest 3 mm).
+/// `scale` multiplies the number of tetrahedra.
 pub fn study_scene(scale: f64, applicator: Applicator) -> crate::scene::Scene {
     use crate::material::{Material, Model};
-    use crate::scene::{Body, RigidSurface, Scene};
+    use crate::scene::{ANCHORS, Body, RigidSurface, STUDY_BASES, Scene};
     let s = scale.max(0.05).sqrt();
     let n_vu = (11.0 * s).round() as usize;
     let n_bl = (7.0 * s).round() as usize;
@@ -322,11 +323,10 @@ pub fn study_scene(scale: f64, applicator: Applicator) -> crate::scene::Scene {
     let bl_axes = Vector3::new(14.0, 16.0, 14.0);
     let bladder = ellipsoidal_shell(bl_centre, bl_axes, 2.0, n_bl.max(2));
     let mut vu_body = Body::new("vagina-uterus", vu.clone(), Material::new(Model::Corotational, 0.5, 0.45));
-    vu_body.fixed = vu.nodes.iter().map(|x| if x.z < -vu_axes.z + 20.0 { 0b100 } else { 0 }).collect();
+    vu_body.fix_base(STUDY_BASES[0], ANCHORS[0]);
     vu_body.force = Vector3::new(-40.0, 0.0, 20.0);
     let mut bl_body = Body::new("bladder", bladder.clone(), Material::new(Model::NeoHookean, 0.3, 0.45));
-    bl_body.fixed =
-        bladder.nodes.iter().map(|x| if x.z < bl_centre.z - bl_axes.z + 10.0 { 0b100 } else { 0 }).collect();
+    bl_body.fix_base(STUDY_BASES[1], ANCHORS[1]);
     let lumen = bladder.lumen_volume();
     bl_body.lumen_volume = Some(1.3 * lumen);
     let (rod_v, rod_t) = match applicator {

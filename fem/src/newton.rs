@@ -29,20 +29,21 @@ type V = Vector3<f64>;
 
 #[derive(Clone, Copy, Debug)]
 pub struct NewtonOptions {
+    /// A solve that crawls is not stopped early: on the study-size scene, crawls at the full
+    /// load converged in 105-215 iterations, while giving up after 40 without halving the
+    /// residual (and halving the load step, as the loader then does) restarted the same
+    /// crawl at every bisection and failed 9 of 20 load directions in 500-650 iterations.
+    /// What bounds a solve that never converges is this and `deadline`.
     pub max_iterations: usize,
     /// Force residual relative to the largest nodal force. The default, 1e-6, moves the
     /// organs' surfaces by far less than a voxel; validation problems ask for 1e-9.
     pub tolerance: f64,
-    /// Give up (`Stalled`) after this many iterations without halving the best residual so
-    /// far: the incremental loader then halves the load step, which converges in a fraction
-    /// of the iterations that crawling along a shallow valley at full load takes.
-    pub patience: usize,
     pub deadline: Option<Instant>,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        NewtonOptions { max_iterations: 200, tolerance: 1e-6, patience: 40, deadline: None }
+        NewtonOptions { max_iterations: 400, tolerance: 1e-6, deadline: None }
     }
 }
 
@@ -218,11 +219,10 @@ pub fn minimize(
     let (mut exact_wait, mut exact_backoff) = (0usize, 1usize);
     // The contact pairs at `x`: found from the previous step's candidates after the first.
     let mut pairs_at_x: Option<Vec<Constraint>> = None;
-    let (mut best_residual, mut best_at) = (f64::INFINITY, 0);
     // The trust region's radius in the projected Hessian's norm, from the first step that
     // needs it on.
     let mut radius: Option<f64> = None;
-    for iteration in 0..options.max_iterations {
+    for _ in 0..options.max_iterations {
         if options.deadline.is_some_and(|d| Instant::now() > d) {
             return End::Deadline { residual };
         }
@@ -249,12 +249,6 @@ pub fn minimize(
         let volumes_need_penalty = load.volumes.iter().any(|v| v.rho == 0.0);
         if residual <= tolerance(options.tolerance, load, &eval) && !volumes_need_penalty {
             return End::Converged { residual };
-        }
-        if residual <= 0.5 * best_residual {
-            best_residual = residual;
-            best_at = iteration;
-        } else if iteration - best_at > options.patience {
-            return End::Stalled { residual };
         }
         let t2 = Instant::now();
         let mut cg: Option<(usize, Ending)> = None;

@@ -28,6 +28,12 @@ pub struct Body {
     pub lumen_volume: Option<f64>,
 }
 
+/// The study's fixed bases (mm above each organ's lowest node, fixed in z): the
+/// vagina-uterus's and the bladder's.
+pub const STUDY_BASES: [f64; 2] = [20.0, 10.0];
+/// The part of each base also fixed laterally in every scene brachyfit builds (`Body::fix_base`).
+pub const ANCHORS: [f64; 2] = [3.0, 3.0];
+
 impl Body {
     pub fn new(name: &str, mesh: TetMesh, material: Material) -> Body {
         let n = mesh.nodes.len();
@@ -42,6 +48,31 @@ impl Body {
             point_loads: Vec::new(),
             lumen_volume: None,
         }
+    }
+
+    /// Holds the organ's base as every scene does: the nodes within `height` of the lowest
+    /// (in z, superior-inferior) fixed in z, as the study fixes them, and those within
+    /// `anchored` of it in every direction. Fixed in z only, an organ can slide and turn in
+    /// the axial plane held by nothing but frictionless contact, and a static solve crawls
+    /// along that free motion (a dynamic one, like the study's, merely drifts for its 5 s);
+    /// a few millimetres of anchor, the introitus or the bladder's neck in the pelvic floor,
+    /// make the equilibrium well posed.
+    pub fn fix_base(&mut self, height: f64, anchored: f64) {
+        let low = self.mesh.nodes.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
+        self.fixed = self
+            .mesh
+            .nodes
+            .iter()
+            .map(|x| {
+                if x.z < low + anchored {
+                    0b111
+                } else if x.z < low + height {
+                    0b100
+                } else {
+                    0
+                }
+            })
+            .collect();
     }
 
     pub fn start_positions(&self) -> &[Vector3<f64>] {
@@ -192,5 +223,35 @@ impl Scene {
             return Err(SceneError::ContactDistance(d));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::material::Model;
+
+    #[test]
+    fn a_base_is_fixed_in_z_over_its_height_and_in_every_direction_over_its_anchor() {
+        // A 10 mm column on a base at z = -5, nodes every millimetre.
+        let mut mesh = crate::generate::block([2.0, 2.0, 10.0], [1, 1, 10]);
+        mesh.nodes.iter_mut().for_each(|x| x.z -= 5.0);
+        let mut body = Body::new("column", mesh, Material::new(Model::Corotational, 1.0, 0.45));
+        body.fix_base(4.5, 2.5);
+        for (x, mask) in body.mesh.nodes.iter().zip(&body.fixed) {
+            let height = x.z + 5.0;
+            let expected = if height < 2.5 {
+                0b111
+            } else if height < 4.5 {
+                0b100
+            } else {
+                0
+            };
+            assert_eq!(*mask, expected, "node at {height} mm above the base");
+        }
+        // Without an anchor, the study's: z only.
+        body.fix_base(4.5, 0.0);
+        assert!(body.fixed.iter().all(|m| *m == 0 || *m == 0b100));
+        assert_eq!(body.fixed.iter().filter(|m| **m != 0).count(), 4 * 5);
     }
 }

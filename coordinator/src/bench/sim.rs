@@ -3,6 +3,7 @@
 
 use anyhow::Result;
 use brachyfit_fem::generate::{Applicator, study_scene};
+use brachyfit_fem::scene::STUDY_BASES;
 use brachyfit_fem::statics::{StaticOptions, solve_system};
 use brachyfit_fem::system::System;
 use serde::Serialize;
@@ -13,8 +14,9 @@ pub struct Row {
     /// The vagina-uterus's external force (N).
     pub force: [f64; 3],
     pub applicator: Applicator,
-    /// The components fixed at the vagina-uterus's base: "z" (the study's) or "xyz".
-    pub base_fixed: &'static str,
+    /// How the organs' bases are held: "anchored" (as in every prepared scene) or "study"
+    /// (in z only).
+    pub base: &'static str,
     pub nodes: usize,
     pub tets: usize,
     pub rigid_triangles: usize,
@@ -43,8 +45,8 @@ pub struct SceneChoice {
     /// The vagina-uterus's external force (N); the scene's own if none.
     pub force: Option<[f64; 3]>,
     pub applicator: Applicator,
-    /// Fix the vagina-uterus's base in x and y as well as z.
-    pub hold_base_laterally: bool,
+    /// The study's bases, fixed in z only, without the anchors.
+    pub study_base: bool,
 }
 
 pub fn run(scales: &[f64], repeats: usize, threads: usize, choice: &SceneChoice) -> Result<Vec<Row>> {
@@ -55,11 +57,9 @@ pub fn run(scales: &[f64], repeats: usize, threads: usize, choice: &SceneChoice)
         if let Some(f) = choice.force {
             scene.bodies[0].force = f.into();
         }
-        if choice.hold_base_laterally {
-            for mask in &mut scene.bodies[0].fixed {
-                if *mask != 0 {
-                    *mask = 0b111;
-                }
+        if choice.study_base {
+            for (body, height) in scene.bodies.iter_mut().zip(STUDY_BASES) {
+                body.fix_base(height, 0.0);
             }
         }
         let system = System::new(&scene)?;
@@ -75,7 +75,7 @@ pub fn run(scales: &[f64], repeats: usize, threads: usize, choice: &SceneChoice)
             scale,
             force: scene.bodies[0].force.into(),
             applicator,
-            base_fixed: if choice.hold_base_laterally { "xyz" } else { "z" },
+            base: if choice.study_base { "study" } else { "anchored" },
             nodes: scene.bodies.iter().map(|b| b.mesh.nodes.len()).sum(),
             tets: scene.bodies.iter().map(|b| b.mesh.tets.len()).sum(),
             rigid_triangles: scene.rigid.iter().map(|r| r.triangles.len()).sum(),
