@@ -240,7 +240,7 @@ enum Bench {
         applicator: ApplicatorArg,
         /// Fix the organs' bases in z only, as the study does, without the 3 mm anchors that
         /// every prepared scene has: the organs can then slide and turn in the axial plane,
-        /// held only by contact, and the solve crawls along that motion at some loads.
+        /// held only by contact.
         #[arg(long)]
         study_base: bool,
     },

@@ -53,10 +53,10 @@ impl Body {
     /// Holds the organ's base as every scene does: the nodes within `height` of the lowest
     /// (in z, superior-inferior) fixed in z, as the study fixes them, and those within
     /// `anchored` of it in every direction. Fixed in z only, an organ can slide and turn in
-    /// the axial plane held by nothing but frictionless contact, and a static solve crawls
-    /// along that free motion (a dynamic one, like the study's, merely drifts for its 5 s);
+    /// the axial plane held by nothing but frictionless contact, so that contact alone
+    /// decides where it comes to rest (the study's dynamic solve merely drifted for its 5 s);
     /// a few millimetres of anchor, the introitus or the bladder's neck in the pelvic floor,
-    /// make the equilibrium well posed.
+    /// hold it as the tissue around it does.
     pub fn fix_base(&mut self, height: f64, anchored: f64) {
         let low = self.mesh.nodes.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
         self.fixed = self
