@@ -32,11 +32,9 @@ pub struct PrepareOptions {
     /// superior-inferior direction.
     pub fixed: [f64; 2],
     /// Of those, the most inferior millimetres fixed in every direction: the introitus and
-    /// the bladder's neck, anchored in the pelvic floor. Fixed in the superior-inferior
-    /// direction only (the study's choice), an organ can slide and turn in the axial plane
-    /// held by nothing but contact, and a static solve crawls along that free motion: on
-    /// the consistent phantom a 14 N load did not converge in 77 s, and with this 3 mm
-    /// anchor converged in 17 s.
+    /// the bladder's neck, anchored in the pelvic floor (`Body::fix_base`). Fixed in the
+    /// superior-inferior direction only (the study's choice), an organ can slide and turn in
+    /// the axial plane held by nothing but contact.
     pub anchored: [f64; 2],
     /// Elements meet an energy barrier below this volume ratio in every simulation of the
     /// scene (`Material::inversion_barrier`): the same material above it, and no state

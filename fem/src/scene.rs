@@ -54,9 +54,8 @@ impl Body {
     /// (in z, superior-inferior) fixed in z, as the study fixes them, and those within
     /// `anchored` of it in every direction. Fixed in z only, an organ can slide and turn in
     /// the axial plane held by nothing but frictionless contact, so that contact alone
-    /// decides where it comes to rest (the study's dynamic solve merely drifted for its 5 s);
-    /// a few millimetres of anchor, the introitus or the bladder's neck in the pelvic floor,
-    /// hold it as the tissue around it does.
+    /// decides where it comes to rest; a few millimetres of anchor, the introitus or the
+    /// bladder's neck in the pelvic floor, hold it as the tissue around it does.
     pub fn fix_base(&mut self, height: f64, anchored: f64) {
         let low = self.mesh.nodes.iter().map(|x| x.z).fold(f64::INFINITY, f64::min);
         self.fixed = self
