@@ -16,6 +16,10 @@ use nalgebra::{Matrix3, SMatrix, Vector3};
 
 pub type Matrix12 = SMatrix<f64, 12, 12>;
 
+/// Elements whose stiffness is computed before it is summed: enough for two threads
+/// (`parallel`), and at 1.2 MB with both Hessians, about what a core's cache holds.
+const STIFFNESS_CHUNK: usize = 512;
+
 /// Receives symmetric Hessian blocks: `add(a, b, m)` for `a != b` stands for both `(a, b)`
 /// and `(b, a) = m^T`; `add(a, a, m)` for a diagonal block.
 pub trait HessianSink {
@@ -227,46 +231,53 @@ impl Elastic {
             let p = if with_gradient { (p_dev + cofactor(f) * pressure[t]) * r.volume[t] } else { Matrix3::zeros() };
             (psi, p)
         });
-        // Each element's exact stiffness, and its projection where both are asked for.
-        let stiffness: Vec<(Matrix12, Option<Matrix12>)> = match hessian.as_ref() {
-            Some(&(_, _, curvature)) => crate::parallel::map(tet_count, |t| {
-                let (_, j, svd) = &kinematics[t];
-                let svd = svd.as_ref().expect("an evaluation with a Hessian has the SVDs");
-                let volume = SigmaDerivatives::volume(&svd.sigma);
-                let mut d = m.deviatoric(&svd.sigma);
-                d.add_scaled(pressure[t], &volume);
-                let mut curvature_j = m.barrier(*j).2;
-                if self.formulation == Formulation::Standard {
-                    curvature_j += m.volumetric(volume.psi).2;
-                }
-                d.hessian += curvature_j * volume.gradient * volume.gradient.transpose();
-                let g = self.shape_gradients(t);
-                let h = d.hessian_f(svd, curvature == Curvature::Projected) * r.volume[t];
-                let projected =
-                    (curvature == Curvature::Both).then(|| expand(&(d.hessian_f(svd, true) * r.volume[t]), &g));
-                (expand(&h, &g), projected)
-            }),
-            None => Vec::new(),
-        };
-        for (t, (psi, p)) in terms.iter().enumerate() {
-            report.energy += r.volume[t] * psi;
-            let g = self.shape_gradients(t);
-            let nodes = self.tets[t];
-            if let Some(grad) = gradient.as_deref_mut() {
-                for k in 0..4 {
-                    grad[nodes[k] as usize] += p * g[k];
-                }
+        // Each element's exact stiffness, and its projection where both are asked for, a
+        // chunk at a time: the whole body's matrices (2.3 KB an element with both) made a
+        // vector of 14 MB at the study's size that was written and read back every iteration.
+        let curvature = hessian.as_ref().map(|h| h.2);
+        let stiffness = |t: usize, curvature: Curvature| {
+            let (_, j, svd) = &kinematics[t];
+            let svd = svd.as_ref().expect("an evaluation with a Hessian has the SVDs");
+            let volume = SigmaDerivatives::volume(&svd.sigma);
+            let mut d = m.deviatoric(&svd.sigma);
+            d.add_scaled(pressure[t], &volume);
+            let mut curvature_j = m.barrier(*j).2;
+            if self.formulation == Formulation::Standard {
+                curvature_j += m.volumetric(volume.psi).2;
             }
-            let (Some((sink, offset, _)), Some((k12, projected))) = (hessian.as_mut(), stiffness.get(t)) else {
-                continue;
+            d.hessian += curvature_j * volume.gradient * volume.gradient.transpose();
+            let g = self.shape_gradients(t);
+            let h = d.hessian_f(svd, curvature == Curvature::Projected) * r.volume[t];
+            let projected = (curvature == Curvature::Both).then(|| expand(&(d.hessian_f(svd, true) * r.volume[t]), &g));
+            (expand(&h, &g), projected)
+        };
+        for start in (0..tet_count).step_by(STIFFNESS_CHUNK) {
+            let end = (start + STIFFNESS_CHUNK).min(tet_count);
+            let chunk: Vec<(Matrix12, Option<Matrix12>)> = match curvature {
+                Some(c) => crate::parallel::map(end - start, |k| stiffness(start + k, c)),
+                None => Vec::new(),
             };
-            for a in 0..4 {
-                for b in 0..4 {
-                    let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
-                    if na <= nb {
-                        let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
-                        let second = projected.map(|p| p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
-                        sink.add_both(na + *offset, nb + *offset, &block, second.as_ref());
+            for t in start..end {
+                let (psi, p) = &terms[t];
+                report.energy += r.volume[t] * psi;
+                let g = self.shape_gradients(t);
+                let nodes = self.tets[t];
+                if let Some(grad) = gradient.as_deref_mut() {
+                    for k in 0..4 {
+                        grad[nodes[k] as usize] += p * g[k];
+                    }
+                }
+                let (Some((sink, offset, _)), Some((k12, projected))) = (hessian.as_mut(), chunk.get(t - start)) else {
+                    continue;
+                };
+                for a in 0..4 {
+                    for b in 0..4 {
+                        let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
+                        if na <= nb {
+                            let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
+                            let second = projected.map(|p| p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+                            sink.add_both(na + *offset, nb + *offset, &block, second.as_ref());
+                        }
                     }
                 }
             }
