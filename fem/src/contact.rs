@@ -539,6 +539,18 @@ impl Contact {
         e
     }
 
+    /// The barrier energy at `x` of the pairs of `after` that are not in `before`: what a
+    /// step brought into the band, which a model made from `before` could not foresee (the
+    /// barrier and its first two derivatives vanish at the band's edge).
+    pub fn energy_entering(&self, before: &[Constraint], after: &[Constraint], x: &[V]) -> f64 {
+        let key = |c: &Constraint| (c.nodes, c.len);
+        let mut known: Vec<([u32; 4], usize)> = before.iter().map(key).collect();
+        known.sort_unstable();
+        let entering: Vec<Constraint> =
+            after.iter().filter(|c| known.binary_search(&key(c)).is_err()).copied().collect();
+        self.energy(&entering, x)
+    }
+
     pub fn add_gradient(&self, constraints: &[Constraint], x: &[V], gradient: &mut [V]) {
         for c in constraints {
             let (d, u) = c.distance(x);

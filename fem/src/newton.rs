@@ -471,8 +471,17 @@ pub fn minimize(
             "newton step"
         );
         if let (Some((slope, quadratic, length)), Some(r)) = (predicted, radius.as_mut()) {
-            let ratio = (accepted_energy - e0) / (alpha * slope + alpha * alpha * quadratic);
-            *r = trust_region::next_radius(*r, alpha * length, if accepted { ratio } else { f64::NAN });
+            // The radius judges the model on what it modelled: the pairs that the step
+            // brought into the band made up a third to three quarters of the worst
+            // predictions' miss on the study-size scene; the line search has judged them.
+            let ratio = match (&pairs_at_x, accepted) {
+                (Some(after), true) => {
+                    let entering = system.contact.energy_entering(&eval.constraints, after, &trial);
+                    (accepted_energy - entering - e0) / (alpha * slope + alpha * alpha * quadratic)
+                }
+                _ => f64::NAN,
+            };
+            *r = trust_region::next_radius(*r, alpha * length, ratio);
         }
         // The exact Hessian while its steps are taken whole, or as the trust region's model
         // once it has proved indefinite; from projected once a whole step has stopped halving

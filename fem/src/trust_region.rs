@@ -134,14 +134,16 @@ fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
 }
 
 /// The next radius from how well the model predicted the energy's change over the step
-/// taken (`ratio` = actual / predicted): a quarter of the step where it predicted badly,
+/// taken (`ratio` = actual / predicted): half the step where it predicted badly (with a
+/// quarter the 20 load directions of `bench sim` took 2,202 iterations in all, 1,884 with a
+/// half and the ratio that `newton` computes without the pairs entering the band),
 /// twice the radius where it predicted well and the step reached the edge. A step cut short
 /// (by collision detection or the line search) bounds the radius: the model's negative
 /// curvature sends its steps to the edge, and a radius the line search keeps cutting would
 /// send every step there again.
 pub fn next_radius(radius: f64, taken: f64, ratio: f64) -> f64 {
     if !(ratio >= 0.25) {
-        0.25 * taken
+        0.5 * taken.min(radius)
     } else if ratio > 0.75 && taken >= 0.99 * radius {
         2.0 * radius
     } else {
@@ -237,8 +239,8 @@ mod tests {
 
     #[test]
     fn the_radius_shrinks_to_a_step_cut_short_or_badly_predicted_and_doubles_after_a_good_one() {
-        assert_eq!(next_radius(4.0, 2.0, 0.1), 0.5);
-        assert_eq!(next_radius(4.0, 2.0, f64::NAN), 0.5);
+        assert_eq!(next_radius(4.0, 2.0, 0.1), 1.0);
+        assert_eq!(next_radius(4.0, 2.0, f64::NAN), 1.0);
         assert_eq!(next_radius(4.0, 4.0, 0.9), 8.0);
         assert_eq!(next_radius(4.0, 2.0, 0.9), 2.0);
         assert_eq!(next_radius(4.0, 4.0, 0.5), 4.0);
