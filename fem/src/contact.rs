@@ -543,8 +543,9 @@ impl Contact {
     /// step brought into the band, which a model made from `before` could not foresee (the
     /// barrier and its first two derivatives vanish at the band's edge).
     pub fn energy_entering(&self, before: &[Constraint], after: &[Constraint], x: &[V]) -> f64 {
-        let key = |c: &Constraint| (c.nodes, c.len);
-        let mut known: Vec<([u32; 4], usize)> = before.iter().map(key).collect();
+        // The offset tells apart the pairs of one vertex with different planes.
+        let key = |c: &Constraint| (c.nodes, c.len, c.offset.to_bits());
+        let mut known: Vec<([u32; 4], usize, u64)> = before.iter().map(key).collect();
         known.sort_unstable();
         let entering: Vec<Constraint> =
             after.iter().filter(|c| known.binary_search(&key(c)).is_err()).copied().collect();
@@ -833,5 +834,21 @@ mod tests {
             assert_eq!(direct, reused, "t = {t}");
         }
         assert_eq!(contact.max_step_among(&candidates, &x, &dx), contact.max_step(&x, &dx));
+    }
+
+    #[test]
+    fn the_energy_entering_is_that_of_the_pairs_a_step_brought_into_the_band() {
+        let (contact, x) = scene();
+        // The tetrahedron's top vertex lowered into the band; the pairs at `x` stay in it.
+        let mut y = x.clone();
+        y[7].z = 0.45;
+        let (before, after) = (contact.constraints(&x), contact.constraints(&y));
+        let known = |c: &Constraint| before.iter().any(|b| (b.nodes, b.len, b.offset) == (c.nodes, c.len, c.offset));
+        let new: Vec<Constraint> = after.iter().filter(|c| !known(c)).copied().collect();
+        assert!(!new.is_empty() && new.len() < after.len(), "{} of {} new", new.len(), after.len());
+        let entering = contact.energy_entering(&before, &after, &y);
+        assert!(entering > 0.0);
+        assert_eq!(entering, contact.energy(&new, &y));
+        assert_eq!(contact.energy_entering(&after, &after, &y), 0.0);
     }
 }

@@ -267,18 +267,8 @@ impl Elastic {
                         grad[nodes[k] as usize] += p * g[k];
                     }
                 }
-                let (Some((sink, offset, _)), Some((k12, projected))) = (hessian.as_mut(), chunk.get(t - start)) else {
-                    continue;
-                };
-                for a in 0..4 {
-                    for b in 0..4 {
-                        let (na, nb) = (nodes[a] as usize, nodes[b] as usize);
-                        if na <= nb {
-                            let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
-                            let second = projected.map(|p| p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
-                            sink.add_both(na + *offset, nb + *offset, &block, second.as_ref());
-                        }
-                    }
+                if let (Some((sink, offset, _)), Some((k12, projected))) = (hessian.as_mut(), chunk.get(t - start)) {
+                    add_element(&mut **sink, nodes.map(|n| n as usize + *offset), k12, projected.as_ref());
                 }
             }
         }
@@ -314,6 +304,20 @@ impl Elastic {
             }
         }
         report
+    }
+}
+
+/// An element's 12x12 stiffness (and its projection) to `sink`, block by block: the upper
+/// blocks by global node, each once.
+fn add_element(sink: &mut dyn HessianSink, nodes: [usize; 4], k12: &Matrix12, projected: Option<&Matrix12>) {
+    for a in 0..4 {
+        for b in 0..4 {
+            if nodes[a] <= nodes[b] {
+                let block = k12.fixed_view::<3, 3>(3 * a, 3 * b).into_owned();
+                let second = projected.map(|p| p.fixed_view::<3, 3>(3 * a, 3 * b).into_owned());
+                sink.add_both(nodes[a], nodes[b], &block, second.as_ref());
+            }
+        }
     }
 }
 

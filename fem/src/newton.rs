@@ -474,12 +474,13 @@ pub fn minimize(
             // The radius judges the model on what it modelled: the pairs that the step
             // brought into the band made up a third to three quarters of the worst
             // predictions' miss on the study-size scene; the line search has judged them.
-            let ratio = match (&pairs_at_x, accepted) {
-                (Some(after), true) => {
+            // (The accepted step's pairs; none where no step was accepted.)
+            let ratio = match &pairs_at_x {
+                Some(after) => {
                     let entering = system.contact.energy_entering(&eval.constraints, after, &trial);
                     (accepted_energy - entering - e0) / (alpha * slope + alpha * alpha * quadratic)
                 }
-                _ => f64::NAN,
+                None => f64::NAN,
             };
             *r = trust_region::next_radius(*r, alpha * length, ratio);
         }
