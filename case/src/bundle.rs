@@ -115,24 +115,36 @@ impl Bundle {
 
     /// Reads a bundle and its digest; with `expected`, refuses one whose digest differs.
     pub fn read(path: &Path, expected: Option<&str>) -> Result<(Bundle, String), FileError> {
-        let file = std::fs::File::open(path).map_err(|e| error(path, e.to_string()))?;
+        let bytes = std::fs::read(path).map_err(|e| error(path, e.to_string()))?;
+        Self::from_file_bytes(&bytes, expected).map_err(|e| error(path, e))
+    }
+
+    /// A bundle file's bytes (gzip-compressed, as `write` leaves them) parsed and checked
+    /// as `read` does: what the coordinator receives with a study and workers fetch.
+    pub fn from_file_bytes(file: &[u8], expected: Option<&str>) -> Result<(Bundle, String), String> {
         let mut bytes = Vec::new();
         flate2::read::GzDecoder::new(file)
             .read_to_end(&mut bytes)
-            .map_err(|e| error(path, format!("not a scene bundle (gzip-compressed JSON): {e}")))?;
+            .map_err(|e| format!("not a scene bundle (gzip-compressed JSON): {e}"))?;
         let digest = digest_of(&bytes);
         if let Some(expected) = expected {
             if digest != expected {
-                return Err(error(path, format!("scene digest is {digest}, expected {expected}")));
+                return Err(format!("scene digest is {digest}, expected {expected}"));
             }
         }
-        let bundle: Bundle =
-            serde_json::from_slice(&bytes).map_err(|e| error(path, format!("not a scene bundle: {e}")))?;
+        let bundle: Bundle = serde_json::from_slice(&bytes).map_err(|e| format!("not a scene bundle: {e}"))?;
         if bundle.format != FORMAT {
-            return Err(error(path, format!("scene format '{}', this brachyfit reads '{FORMAT}'", bundle.format)));
+            return Err(format!("scene format '{}', this brachyfit reads '{FORMAT}'", bundle.format));
         }
-        bundle.scene.validate().map_err(|e| error(path, format!("invalid scene: {e}")))?;
-        bundle.targets.labels().map_err(|e| error(path, e))?;
+        bundle.scene.validate().map_err(|e| format!("invalid scene: {e}"))?;
+        if bundle.scene.bodies.len() != 2 || bundle.padding.len() != 4 {
+            return Err(format!(
+                "a placement scene has 2 bodies (vagina-uterus, bladder) and 4 padding centres, this one {} and {}",
+                bundle.scene.bodies.len(),
+                bundle.padding.len()
+            ));
+        }
+        bundle.targets.labels()?;
         Ok((bundle, digest))
     }
 }
@@ -172,7 +184,7 @@ mod tests {
             case: "test".into(),
             convention: crate::grid::Convention::Ras,
             scene: study_scene(0.1, Applicator::Rod),
-            padding: vec![Vector3::new(0.1, 1.0 / 3.0, -2.0 / 7.0)],
+            padding: vec![Vector3::new(0.1, 1.0 / 3.0, -2.0 / 7.0); 4],
             targets: Targets::new(&map, 1, 2),
             report: Report {
                 vagina_uterus: quality(),

@@ -6,6 +6,7 @@
 use crate::bundle::Targets;
 use crate::surface::outer_wall;
 use crate::voxelize::voxelize;
+use brachyfit_common::placement;
 use brachyfit_fem::scene::{Scene, SceneError, Sphere};
 use brachyfit_fem::statics::{StaticOptions, solve};
 use brachyfit_fem::status::Status;
@@ -31,15 +32,82 @@ pub struct Params {
     pub bladder_volume: f64,
 }
 
+impl Params {
+    /// From a parameter vector in the order of `brachyfit_common::placement::NAMES`, checked
+    /// against the study's box.
+    pub fn from_vector(x: &[f64]) -> Result<Params, String> {
+        placement::space().validate(x).map_err(|e| e.to_string())?;
+        Ok(Params {
+            force: placement::FORCE.map(|i| x[i]),
+            vagina_uterus_modulus: x[placement::VAGINA_UTERUS_MODULUS],
+            padding: placement::PADDING.map(|i| x[i]),
+            bladder_modulus: x[placement::BLADDER_MODULUS],
+            bladder_volume: x[placement::BLADDER_VOLUME],
+        })
+    }
+
+    pub fn to_vector(&self) -> Vec<f64> {
+        let mut x = vec![0.0; placement::NAMES.len()];
+        for (k, i) in placement::FORCE.into_iter().enumerate() {
+            x[i] = self.force[k];
+        }
+        x[placement::VAGINA_UTERUS_MODULUS] = self.vagina_uterus_modulus;
+        for (k, i) in placement::PADDING.into_iter().enumerate() {
+            x[i] = self.padding[k];
+        }
+        x[placement::BLADDER_MODULUS] = self.bladder_modulus;
+        x[placement::BLADDER_VOLUME] = self.bladder_volume;
+        x
+    }
+
+    /// The settings `brachyfit simulate` uses for what it is not told: no force and no
+    /// padding, moduli of soft tissue inside the study's box (0.1 N/mm^2 for the
+    /// vagina-uterus, 0.3 for the bladder, as the built-in phantoms use), and the bladder
+    /// held at the volume it has in `scene` (cm^3).
+    pub fn defaults(scene: &Scene) -> Params {
+        let volume = scene.bodies.get(1).map_or(0.0, |b| b.mesh.lumen_volume() / 1e3);
+        Params {
+            force: [0.0; 3],
+            vagina_uterus_modulus: 0.1,
+            padding: [0.0; 4],
+            bladder_modulus: 0.3,
+            bladder_volume: volume.clamp(0.0, 600.0),
+        }
+    }
+
+    /// `defaults` with `NAME=VALUE` settings (names of `placement::NAMES`) applied.
+    pub fn with_settings(scene: &Scene, settings: &[(String, f64)]) -> Result<Params, String> {
+        let mut x = Params::defaults(scene).to_vector();
+        for (name, value) in settings {
+            let i = placement::NAMES.iter().position(|n| n == name).ok_or_else(|| {
+                format!("unknown parameter `{name}`; the parameters are {}", placement::NAMES.join(", "))
+            })?;
+            x[i] = *value;
+        }
+        Params::from_vector(&x)
+    }
+}
+
 /// Below this radius (mm) a padding sphere is left out: it would push nothing.
 const POINT: f64 = 0.05;
+
+/// The stage a simulation ended in: sweeping the padding in, or loading to equilibrium.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Stage {
+    Padding,
+    Loading,
+}
 
 #[derive(Clone, Debug)]
 pub struct Outcome {
     pub status: Status,
+    pub stage: Stage,
     /// Per body (vagina-uterus, bladder), its nodes' end positions.
     pub positions: Vec<Vec<V>>,
     pub bladder_volume: f64,
+    /// Newton iterations, the padding's sweep and the equilibrium together.
+    pub iterations: usize,
     pub seconds: f64,
 }
 
@@ -53,6 +121,8 @@ pub fn parameterised(scene: &Scene, p: &Params) -> Scene {
     s
 }
 
+/// `statics.newton.budget`, when set, bounds the sweep and the equilibrium together: what
+/// the sweep spends, the equilibrium does not get.
 pub fn simulate(
     scene: &Scene,
     padding: &[V],
@@ -61,6 +131,10 @@ pub fn simulate(
     sweeping: &SweepOptions,
 ) -> Result<Outcome, SceneError> {
     let started = std::time::Instant::now();
+    let mut statics = statics.clone();
+    let mut sweeping = sweeping.clone();
+    sweeping.newton.budget = statics.newton.budget;
+    let mut swept_iterations = 0;
     let mut s = parameterised(scene, p);
     let motions: Vec<Motion> = padding
         .iter()
@@ -84,28 +158,34 @@ pub fn simulate(
         let mut unloaded = s.clone();
         unloaded.bodies[0].force = V::zeros();
         unloaded.bodies[1].lumen_volume = None;
-        let swept = sweep(&unloaded, &motions, sweeping)?;
+        let swept = sweep(&unloaded, &motions, &sweeping)?;
         let positions = split(&swept.positions, &s);
+        swept_iterations = swept.iterations;
         if !swept.status.is_converged() {
             return Ok(Outcome {
                 status: swept.status,
+                stage: Stage::Padding,
                 bladder_volume: f64::NAN,
                 positions,
+                iterations: swept_iterations,
                 seconds: started.elapsed().as_secs_f64(),
             });
         }
+        statics.newton.budget = statics.newton.budget.map(|b| b.saturating_sub(swept_iterations).max(1));
         for (b, x) in s.bodies.iter_mut().zip(positions) {
             b.start = Some(x);
         }
         s.spheres = motions.iter().map(|m| m.to).collect();
     }
-    let sim = solve(&s, statics)?;
+    let sim = solve(&s, &statics)?;
     tracing::debug!(seconds = sim.seconds, increments = sim.increments, stats = ?sim.stats, "simulation solved");
     let positions = split(&sim.positions, &s);
     Ok(Outcome {
         status: sim.status,
+        stage: Stage::Loading,
         bladder_volume: sim.lumen_volumes.first().copied().unwrap_or(f64::NAN) / 1e3,
         positions,
+        iterations: swept_iterations + sim.stats.iterations,
         seconds: started.elapsed().as_secs_f64(),
     })
 }
@@ -123,4 +203,23 @@ pub fn dice(scene: &Scene, positions: &[Vec<V>], targets: &Targets) -> Result<[f
         out[k] = target.dice(&runs);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use brachyfit_fem::generate::{Applicator, study_scene};
+
+    #[test]
+    fn settings_by_name_fill_the_defaults_and_bad_ones_are_named() {
+        let scene = study_scene(0.1, Applicator::Rod);
+        let d = Params::defaults(&scene);
+        assert_eq!(Params::from_vector(&d.to_vector()).unwrap(), d);
+        let p = Params::with_settings(&scene, &[("force_y".into(), -250.0), ("padding_3".into(), 12.5)]).unwrap();
+        assert_eq!(p, Params { force: [0.0, -250.0, 0.0], padding: [0.0, 0.0, 12.5, 0.0], ..d });
+        let e = Params::with_settings(&scene, &[("force_w".into(), 1.0)]).unwrap_err();
+        assert!(e.contains("unknown parameter `force_w`") && e.contains("bladder_volume"), "{e}");
+        let e = Params::with_settings(&scene, &[("padding_1".into(), 41.0)]).unwrap_err();
+        assert!(e.contains("`padding_1`") && e.contains("outside [0, 40]"), "{e}");
+    }
 }

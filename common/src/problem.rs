@@ -25,7 +25,30 @@ pub enum ProblemSpec {
         /// Seconds one evaluation may take before the child is killed and restarted.
         timeout_seconds: f64,
     },
+    /// An applicator placement: the scene bundle with this digest (`docs/scene.md`),
+    /// simulated under the study's ten parameters (`placement`) and scored by Dice.
+    Placement {
+        /// SHA-256 of the scene bundle's uncompressed JSON.
+        scene: String,
+        /// The case the scene was prepared from, for people reading the store.
+        case: String,
+        /// Newton iterations one evaluation may spend (the padding's sweep and the
+        /// equilibrium together). A solve still short of equilibrium then counts as not
+        /// converged, with its residual as the violation: a bound that falls at the same
+        /// iteration on every machine, so that results stay bit-identical.
+        iterations: usize,
+        /// Seconds one evaluation may take on a worker: a safety net for a stalled machine.
+        /// An evaluation stopped by it is a failure, not a result, since where it stops
+        /// depends on the machine.
+        timeout_seconds: f64,
+    },
 }
+
+/// The default iteration bound of a placement's evaluation: at the study's size a converged
+/// solve takes 30-230 iterations over 20 load directions; the padding's sweep adds its own.
+pub const PLACEMENT_ITERATIONS: usize = 600;
+/// The default safety net: ten times what the iteration bound takes on a 2-core machine.
+pub const PLACEMENT_TIMEOUT_SECONDS: f64 = 600.0;
 
 #[derive(Debug, Error)]
 pub enum ProblemError {
@@ -37,6 +60,8 @@ pub enum ProblemError {
     Space(#[from] crate::space::SpaceError),
     #[error("external problem: {0}")]
     External(String),
+    #[error("placement problem: {0}")]
+    Placement(String),
     #[error("problem definition has digest {actual}, expected {expected}")]
     DigestMismatch { expected: String, actual: String },
 }
@@ -75,6 +100,30 @@ impl ProblemSpec {
                 }
                 Ok(ParamSpace::new(params.clone())?)
             }
+            ProblemSpec::Placement { scene, iterations, timeout_seconds, .. } => {
+                if !is_digest(scene) {
+                    return Err(ProblemError::Placement(format!(
+                        "`scene` must be a scene bundle's SHA-256 digest (64 hexadecimal digits), got {scene:?}"
+                    )));
+                }
+                if *iterations == 0 {
+                    return Err(ProblemError::Placement("`iterations` must be at least 1".into()));
+                }
+                if !(timeout_seconds.is_finite() && *timeout_seconds > 0.0) {
+                    return Err(ProblemError::Placement(format!(
+                        "`timeout_seconds` must be positive, got {timeout_seconds}"
+                    )));
+                }
+                Ok(crate::placement::space())
+            }
+        }
+    }
+
+    /// The scene bundle a problem needs besides its definition.
+    pub fn scene(&self) -> Option<&str> {
+        match self {
+            ProblemSpec::Placement { scene, .. } => Some(scene),
+            _ => None,
         }
     }
 
@@ -82,6 +131,7 @@ impl ProblemSpec {
         match self {
             ProblemSpec::Benchmark { .. } => 2,
             ProblemSpec::External { objectives, .. } => *objectives,
+            ProblemSpec::Placement { .. } => crate::placement::OBJECTIVES.len(),
         }
     }
 
@@ -97,6 +147,12 @@ impl ProblemSpec {
 
 pub fn digest_of(bytes: &[u8]) -> String {
     Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Whether `s` has the form of a SHA-256 digest as written here (lowercase hexadecimal):
+/// digests become file names, so nothing else may pass.
+pub fn is_digest(s: &str) -> bool {
+    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
 #[cfg(test)]
@@ -131,6 +187,31 @@ mod tests {
         assert!(ProblemSpec::from_json(external(r#""sim""#, 2, 10.0).as_bytes()).is_ok());
         for bad in [external("", 2, 10.0), external(r#""sim""#, 1, 10.0), external(r#""sim""#, 2, 0.0)] {
             assert!(ProblemSpec::from_json(bad.as_bytes()).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_placement_names_its_scene_by_digest_and_searches_the_studys_box() {
+        let placement = |scene: &str, iterations: usize, timeout: f64| {
+            format!(
+                r#"{{"kind":"placement","scene":"{scene}","case":"p1","iterations":{iterations},"timeout_seconds":{timeout}}}"#
+            )
+        };
+        let d = "ab".repeat(32);
+        let spec = ProblemSpec::from_json(placement(&d, 600, 60.0).as_bytes()).unwrap();
+        assert_eq!(spec.scene(), Some(d.as_str()));
+        assert_eq!(spec.objectives(), 2);
+        assert_eq!(spec.space().unwrap().dims(), 10);
+        // The definition's bytes are canonical: it parses back to the same digest.
+        assert_eq!(ProblemSpec::from_json(&spec.canonical_bytes()).unwrap().digest(), spec.digest());
+        for bad in [
+            placement("../etc/passwd", 600, 60.0),
+            placement(&"AB".repeat(32), 600, 60.0),
+            placement(&d, 0, 60.0),
+            placement(&d, 600, -1.0),
+        ] {
+            let e = ProblemSpec::from_json(bad.as_bytes()).unwrap_err();
+            assert!(e.to_string().starts_with("placement problem: `"), "{e}");
         }
     }
 }

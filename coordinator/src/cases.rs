@@ -1,15 +1,22 @@
 //! The case commands: `phantom` writes a built-in synthetic patient's case folder,
-//! `prepare` turns a case folder into the scene bundle that runs evaluate.
+//! `prepare` turns a case folder into the scene bundle that runs evaluate, `simulate`
+//! evaluates one setting of a scene and writes what it produced; and the placement problem
+//! a scene bundle defines.
 
+use crate::daemon::Problem;
 use anyhow::{Context, Result};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_case::definition::Case;
+use brachyfit_case::evaluation::{Evaluation, Limits};
 use brachyfit_case::file::error;
-use brachyfit_case::grid::LabelMap;
 use brachyfit_case::prepare::{PrepareOptions, prepare as prepare_case};
-use brachyfit_case::surface::outer_wall;
-use brachyfit_case::voxelize::voxelize;
-use std::path::Path;
+use brachyfit_case::simulate::Params;
+use brachyfit_common::placement;
+use brachyfit_common::problem::ProblemSpec;
+use nalgebra::Vector3;
+use std::path::{Path, PathBuf};
+
+type V = Vector3<f64>;
 
 pub fn phantom(name: &str, out: &Path) -> Result<()> {
     let made = brachyfit_case::phantom::make(name, out, &PrepareOptions::default())?;
@@ -69,22 +76,93 @@ pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>) -> Result<()> {
 /// The start state as files a viewer opens: each organ's mesh (VTU) and its mask on the
 /// planning grid, and the targets, in a folder created whole.
 fn write_export(bundle: &Bundle, dir: &Path) -> Result<()> {
-    brachyfit_case::file::write_folder_atomically(dir, |tmp: &Path| -> Result<()> {
-        let targets = bundle.targets.labels().map_err(anyhow::Error::msg)?;
-        let mut masks = LabelMap::new(targets.grid.clone());
-        for (k, b) in bundle.scene.bodies.iter().enumerate() {
-            brachyfit_case::vtu::write(&tmp.join(format!("{}-start.vtu", b.name)), &b.mesh, Some(b.start_positions()))?;
-            let outer = outer_wall(&b.mesh, b.start_positions());
-            let runs = voxelize(&targets.grid, &outer.vertices, &outer.triangles)?;
-            let label = [bundle.targets.vagina_uterus, bundle.targets.bladder][k];
-            for (l, inside) in masks.labels.iter_mut().zip(runs.mask()) {
-                if inside && *l == 0 {
-                    *l = label;
-                }
-            }
-        }
-        brachyfit_case::nifti::write_labels(&tmp.join("start-masks.nii.gz"), &masks, bundle.convention)?;
-        brachyfit_case::nifti::write_labels(&tmp.join("targets.nii.gz"), &targets, bundle.convention)?;
+    let start: Vec<Vec<V>> = bundle.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
+    brachyfit_case::file::write_folder_atomically(dir, |tmp: &Path| write_state(bundle, &start, tmp, "start"))
+}
+
+/// Each organ's mesh at `positions` as `NAME-TAG.vtu`, both organs' masks on the planning
+/// grid as `TAG-masks.nii.gz`, and the targets as `targets.nii.gz`, into `dir`.
+fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag: &str) -> Result<()> {
+    let targets = bundle.targets.labels().map_err(anyhow::Error::msg)?;
+    for (k, b) in bundle.scene.bodies.iter().enumerate() {
+        brachyfit_case::vtu::write(&dir.join(format!("{}-{tag}.vtu", b.name)), &b.mesh, Some(&positions[k]))?;
+    }
+    let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
+    let masks = brachyfit_case::evaluation::masks(&bundle.scene, positions, &targets.grid, labels)?;
+    brachyfit_case::nifti::write_labels(&dir.join(format!("{tag}-masks.nii.gz")), &masks, bundle.convention)?;
+    brachyfit_case::nifti::write_labels(&dir.join("targets.nii.gz"), &targets, bundle.convention)?;
+    Ok(())
+}
+
+/// Where `run --case DIR` keeps the scene it prepares: `DIR.scene` beside the folder.
+pub fn scene_path(dir: &Path) -> PathBuf {
+    let name = dir.file_name().map_or_else(|| "case".into(), |n| n.to_string_lossy().into_owned());
+    dir.with_file_name(format!("{name}.scene"))
+}
+
+/// The placement problem of a scene bundle file, with the file's bytes for the coordinator.
+pub fn placement(scene: &Path, iterations: usize, timeout_seconds: f64) -> Result<Problem> {
+    let bytes = std::fs::read(scene).map_err(|e| error(scene, e.to_string()))?;
+    let (bundle, digest) = Bundle::from_file_bytes(&bytes, None).map_err(|e| error(scene, e))?;
+    let spec = ProblemSpec::Placement { scene: digest, case: bundle.case, iterations, timeout_seconds };
+    spec.space()?;
+    Ok(Problem { spec, scene: Some(bytes) })
+}
+
+/// The phantom `brachyfit run` optimises when told nothing.
+pub const BUILTIN_CASE: &str = "patient1-utrecht";
+/// Its default budget: about ten minutes on a 2-core machine.
+pub const BUILTIN_BUDGET: u64 = 300;
+
+/// The built-in phantom's scene in `dir`: its case folder `brachyfit-phantom` and scene
+/// `brachyfit-phantom.scene`, each made once (both are deterministic) and reused after.
+pub fn builtin_scene(dir: &Path) -> Result<PathBuf> {
+    let case = dir.join("brachyfit-phantom");
+    let scene = scene_path(&case);
+    if !case.exists() {
+        eprintln!("writing the built-in phantom {BUILTIN_CASE} to {}", case.display());
+        phantom(BUILTIN_CASE, &case)?;
+    }
+    if !scene.exists() {
+        eprintln!("preparing {} into {}", case.display(), scene.display());
+        prepare(&case, &scene, None)?;
+    }
+    Ok(scene)
+}
+
+/// `brachyfit simulate`: one evaluation of `settings` on a scene, its meshes and masks
+/// written to `out` (created whole), one JSON line printed.
+pub fn simulate(scene: &Path, settings: &[(String, f64)], out: &Path, limits: Limits) -> Result<()> {
+    if out.exists() {
+        return Err(error(out, "already exists; choose a new folder for the output").into());
+    }
+    let (bundle, digest) = Bundle::read(scene, None)?;
+    let p = Params::with_settings(&bundle.scene, settings).map_err(|e| anyhow::anyhow!("--params: {e}"))?;
+    let started = std::time::Instant::now();
+    let evaluation = Evaluation::new(bundle, limits).map_err(|e| error(scene, e))?;
+    let prepared = started.elapsed().as_secs_f64();
+    let scored = evaluation.evaluate(&p).map_err(|e| anyhow::anyhow!("the evaluation failed: {e}"))?;
+    let wall = started.elapsed().as_secs_f64();
+    let line = serde_json::json!({
+        "scene": digest,
+        "params": placement::NAMES.iter().zip(p.to_vector()).map(|(n, v)| (n.to_string(), serde_json::json!(v))).collect::<serde_json::Map<String, serde_json::Value>>(),
+        "dice": { "vagina_uterus": scored.dice[0], "bladder": scored.dice[1] },
+        "rms_mm": { "vagina_uterus": scored.rms[0], "bladder": scored.rms[1] },
+        "objectives": scored.objectives(),
+        "status": scored.status.name(),
+        "detail": scored.status.to_string(),
+        "stage": scored.stage,
+        "violation": scored.violation,
+        "bladder_volume_cm3": scored.bladder_volume,
+        "iterations": scored.iterations,
+        "seconds": { "wall": wall, "targets": prepared, "simulation": scored.simulation_seconds, "scoring": scored.scoring_seconds },
+    });
+    brachyfit_case::file::write_folder_atomically(out, |tmp: &Path| -> Result<()> {
+        write_state(&evaluation.bundle, &scored.positions, tmp, "simulated")?;
+        std::fs::write(tmp.join("result.json"), format!("{line}\n"))
+            .map_err(|e| error(&tmp.join("result.json"), e.to_string()))?;
         Ok(())
-    })
+    })?;
+    println!("{line}");
+    Ok(())
 }

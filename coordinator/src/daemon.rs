@@ -106,20 +106,34 @@ pub struct Remote<'a> {
     pub ca_file: Option<&'a Path>,
 }
 
+/// A problem as submitted: its definition and, for a placement, the scene bundle file.
+#[derive(Clone)]
+pub struct Problem {
+    pub spec: ProblemSpec,
+    pub scene: Option<Vec<u8>>,
+}
+
+impl Problem {
+    pub fn benchmark(spec: ProblemSpec) -> Problem {
+        Problem { spec, scene: None }
+    }
+}
+
 pub async fn submit_study(
     remote: &Remote<'_>,
     name: &str,
-    spec: &ProblemSpec,
+    problem: &Problem,
     seeds: &[u64],
     budget: u64,
 ) -> Result<()> {
     let mut client = admin(remote.coordinator, remote.token_file, remote.ca_file).await?;
     let reply = client
         .submit_study(SubmitStudyRequest {
-            problem_json: String::from_utf8(spec.canonical_bytes()).expect("JSON is UTF-8"),
+            problem_json: String::from_utf8(problem.spec.canonical_bytes()).expect("JSON is UTF-8"),
             seeds: seeds.to_vec(),
             budget,
             name: name.to_string(),
+            scene: problem.scene.clone().unwrap_or_default(),
         })
         .await
         .map_err(|s| anyhow::anyhow!("study refused: {}", s.message()))?
@@ -139,12 +153,12 @@ pub async fn status(remote: &Remote<'_>) -> Result<StatusReply> {
 
 pub fn print_status(s: &StatusReply) {
     println!(
-        "{:>5} {:>5} {:>6} {:>5} {:>12} {:>8} {:>8} {:>10}",
-        "run", "study", "seed", "gen", "evaluations", "archive", "done", "s/eval"
+        "{:>5} {:>5} {:>6} {:>5} {:>12} {:>8} {:>8} {:>10} {:>21}",
+        "run", "study", "seed", "gen", "evaluations", "archive", "done", "s/eval", "10%-90% s/eval"
     );
     for r in &s.runs {
         println!(
-            "{:>5} {:>5} {:>6} {:>5} {:>5}/{:<6} {:>8} {:>8} {:>10.2e}",
+            "{:>5} {:>5} {:>6} {:>5} {:>5}/{:<6} {:>8} {:>8} {:>10.2e} {:>10.2e}-{:<10.2e}",
             r.run_id,
             r.study_id,
             r.seed,
@@ -153,14 +167,16 @@ pub fn print_status(s: &StatusReply) {
             r.budget,
             r.archive_size,
             r.finished,
-            r.seconds_per_evaluation_median
+            r.seconds_per_evaluation_median,
+            r.seconds_per_evaluation_p10,
+            r.seconds_per_evaluation_p90
         );
     }
     println!("workers {} live leases {}", s.workers, s.live_leases);
 }
 
 pub struct RunOptions {
-    pub spec: ProblemSpec,
+    pub problem: Problem,
     pub budget: u64,
     pub seed: u64,
     pub db: PathBuf,
@@ -202,15 +218,19 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
         tls: None,
     };
     let (shared, listener, token) = start(&serve).await?;
-    let digest = opts.spec.digest();
+    let spec = &opts.problem.spec;
+    let digest = spec.digest();
     let run_id = {
         let mut d = shared.dispatcher.lock().await;
+        if let (Some(scene), Some(bytes)) = (spec.scene(), &opts.problem.scene) {
+            d.store().put_scene(scene, bytes).await?;
+        }
         match d.find_run(&digest, opts.seed, opts.budget) {
             Some(id) => {
                 eprintln!("resuming run {id} from {}", opts.db.display());
                 id
             }
-            None => d.submit_study("run", &opts.spec, &[opts.seed], opts.budget).await?.1[0],
+            None => d.submit_study("run", spec, &[opts.seed], opts.budget).await?.1[0],
         }
     };
     let addr = listener.local_addr()?;
@@ -303,9 +323,11 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
 /// `brachyfit export`: every evaluation of a run, or its final non-dominated set.
 pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
     let store = Store::open(db, false).await?;
-    if !store.runs().await?.iter().any(|r| r.id == run) {
+    let Some(row) = store.runs().await?.into_iter().find(|r| r.id == run) else {
         bail!("database {} has no run {run}", db.display());
-    }
+    };
+    let definition = store.problem(&row.problem).await?.with_context(|| format!("run {run}'s problem is missing"))?;
+    let space = ProblemSpec::from_json(&definition).with_context(|| format!("run {run}'s problem"))?.space()?;
     let mut text = String::new();
     match what {
         "front" => {
@@ -319,12 +341,11 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
         }
         "evaluations" => {
             let rows = store.evaluations(run, None).await?;
-            let dims = rows.first().map_or(0, |r| r.params.len());
             text.push_str("run,generation,index,status,f1,f2,violation,error,worker,attempt,seconds");
-            for i in 1..=dims {
-                text.push_str(&format!(",x{i}"));
+            for p in space.params() {
+                text.push_str(&format!(",{}", p.name));
             }
-            text.push('\n');
+            text.push_str(",details\n");
             for r in rows {
                 let (f1, f2) = r
                     .objectives
@@ -345,7 +366,9 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
                 for x in &r.params {
                     text.push_str(&format!(",{x}"));
                 }
-                text.push('\n');
+                // The evaluator's JSON as one quoted field.
+                let details = r.details.unwrap_or_default();
+                text.push_str(&format!(",\"{}\"\n", details.replace('"', "\"\"")));
             }
         }
         other => bail!("--what must be `evaluations` or `front`, got `{other}`"),

@@ -51,6 +51,8 @@ pub struct Report {
     pub seconds: f64,
     /// Digest of the problem the worker evaluated.
     pub problem: String,
+    /// The evaluator's report beside the objectives (a JSON object), if any.
+    pub details: Option<String>,
 }
 
 /// The answer to a report.
@@ -98,6 +100,9 @@ pub struct RunSummary {
     pub finished: bool,
     pub archive_size: usize,
     pub seconds_median: f64,
+    /// The 10th and 90th percentiles of the evaluation times: their spread.
+    pub seconds_p10: f64,
+    pub seconds_p90: f64,
 }
 
 pub struct Dispatcher {
@@ -184,6 +189,11 @@ impl Dispatcher {
         self.problems.get(digest).map(Vec::as_slice)
     }
 
+    /// The store, for reads that need not hold the dispatcher (scene bundles).
+    pub fn store(&self) -> Store {
+        self.store.clone()
+    }
+
     /// Digests of problems whose runs have work left.
     pub fn active_problems(&self) -> Vec<String> {
         let mut out: Vec<String> =
@@ -216,6 +226,12 @@ impl Dispatcher {
         budget: u64,
     ) -> Result<(i64, Vec<i64>)> {
         let space = spec.space()?;
+        if let Some(scene) = spec.scene() {
+            anyhow::ensure!(
+                self.store.has_scene(scene).await?,
+                "the coordinator has no scene bundle {scene}: submit the bundle file with the study"
+            );
+        }
         let mut states = Vec::new();
         for &seed in seeds {
             states.push((
@@ -391,6 +407,12 @@ impl Dispatcher {
                     Some("non-finite objective".to_string())
                 } else if !r.violation.is_finite() || r.violation < 0.0 {
                     Some(format!("constraint violation must be finite and >= 0, got {}", r.violation))
+                } else if r
+                    .details
+                    .as_deref()
+                    .is_some_and(|d| !serde_json::from_str::<serde_json::Value>(d).is_ok_and(|v| v.is_object()))
+                {
+                    Some("details must be a JSON object".to_string())
                 } else {
                     None
                 };
@@ -432,6 +454,7 @@ impl Dispatcher {
                 worker: r.worker.clone(),
                 attempt,
                 seconds: r.seconds,
+                details: r.details.clone(),
             },
             next_state,
             finished: run.opt.is_finished(),
@@ -488,11 +511,21 @@ impl Dispatcher {
                     budget: r.budget,
                     finished: r.opt.is_finished(),
                     archive_size: r.opt.archive().len(),
-                    seconds_median: if s.is_empty() { f64::NAN } else { s[s.len() / 2] },
+                    seconds_median: percentile(&s, 0.5),
+                    seconds_p10: percentile(&s, 0.1),
+                    seconds_p90: percentile(&s, 0.9),
                 }
             })
             .collect()
     }
+}
+
+/// The `q` quantile of sorted values, nearest rank (NaN when there are none).
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((q * sorted.len() as f64) as usize).min(sorted.len() - 1)]
 }
 
 /// The outcome a stored evaluation stands for.

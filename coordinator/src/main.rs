@@ -9,7 +9,8 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 
 use brachyfit_common::benchmark::Kind;
-use brachyfit_common::problem::ProblemSpec;
+use brachyfit_common::problem::{self, ProblemSpec};
+use brachyfit_coordinator::daemon::Problem;
 use brachyfit_coordinator::{bench, cases, daemon};
 
 #[derive(Parser)]
@@ -53,12 +54,15 @@ enum Command {
         tls_key: Option<PathBuf>,
     },
     /// Optimise a problem in one process: coordinator, local workers, progress; run the
-    /// same command again to resume.
+    /// same command again to resume. With no problem named, the built-in phantom
+    /// `patient1-utrecht`, written and prepared in the working directory.
     Run {
         #[command(flatten)]
         problem: ProblemArgs,
-        #[arg(long, default_value_t = 3_000, value_parser = clap::value_parser!(u64).range(1..))]
-        budget: u64,
+        /// Evaluations (default: 3,000; for the built-in phantom, what takes about ten
+        /// minutes on two cores).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        budget: Option<u64>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         #[arg(long, default_value = "brachyfit.db")]
@@ -98,6 +102,32 @@ enum Command {
         #[arg(long)]
         export: Option<PathBuf>,
     },
+    /// One evaluation of a scene, run here: the deformed meshes (VTU) and masks (NIfTI) in
+    /// OUT, one JSON line with both Dice values, both RMS distances, status, violation and
+    /// wall time.
+    Simulate {
+        /// A scene bundle made by `brachyfit prepare`.
+        #[arg(long)]
+        scene: PathBuf,
+        /// Parameter settings `NAME=VALUE`, comma-separated, in the units of docs/protocol.md
+        /// (force_x,force_y,force_z N; vagina_uterus_modulus N/mm^2; padding_1..4 mm;
+        /// bladder_modulus N/mm^2; bladder_volume cm^3). Not given: no force, no padding,
+        /// moduli 0.1 and 0.3 N/mm^2, the bladder at the scene's volume.
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        params: Vec<String>,
+        /// The output folder (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+        /// Newton iterations for the padding sweep and the equilibrium together.
+        #[arg(long, default_value_t = problem::PLACEMENT_ITERATIONS, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+        iterations: usize,
+        /// Wall-clock limit (s).
+        #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
+        timeout: f64,
+        /// Threads for the solve (any number gives the same bits).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        threads: u64,
+    },
     /// Write a run's evaluations or final front as CSV.
     Export {
         #[arg(long)]
@@ -115,26 +145,82 @@ enum Command {
 #[derive(Args)]
 struct ProblemArgs {
     /// A benchmark problem: zdt1, zdt2, zdt3, zdt4, zdt6, elli1.
-    #[arg(long, default_value = "zdt1")]
-    problem: Kind,
-    #[arg(long, default_value_t = 10)]
-    dims: usize,
-    /// A problem definition in JSON (see docs/protocol.md), instead of --problem/--dims.
-    #[arg(long, value_name = "FILE", conflicts_with_all = ["problem", "dims"])]
+    #[arg(long, conflicts_with_all = ["definition", "scene", "case"])]
+    problem: Option<Kind>,
+    /// The benchmark's number of decision variables (default 10).
+    #[arg(long, conflicts_with_all = ["definition", "scene", "case"])]
+    dims: Option<usize>,
+    /// A problem definition in JSON (see docs/protocol.md): a benchmark or an external command.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["scene", "case"])]
     definition: Option<PathBuf>,
+    /// An applicator placement: a scene bundle made by `brachyfit prepare` (docs/scene.md).
+    #[arg(long, value_name = "FILE", conflicts_with = "case")]
+    scene: Option<PathBuf>,
+    /// An applicator placement from a case folder (docs/case.md), prepared first into
+    /// CASE.scene beside the folder.
+    #[arg(long, value_name = "DIR")]
+    case: Option<PathBuf>,
+    /// A placement's Newton iterations per evaluation (padding sweep and equilibrium); a
+    /// solve still short of equilibrium then counts as not converged.
+    #[arg(long, default_value_t = problem::PLACEMENT_ITERATIONS, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    iterations: usize,
+    /// A placement's wall-clock limit per evaluation (s); an evaluation past it is a failure.
+    #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
+    timeout: f64,
 }
 
 impl ProblemArgs {
-    fn spec(&self) -> Result<ProblemSpec> {
+    fn given(&self) -> bool {
+        self.is_placement() || self.problem.is_some() || self.dims.is_some() || self.definition.is_some()
+    }
+
+    fn is_placement(&self) -> bool {
+        self.scene.is_some() || self.case.is_some()
+    }
+
+    /// Checks what can be checked before any work (a case prepared, the phantom written).
+    fn check(&self) -> Result<()> {
+        if !(self.timeout.is_finite() && self.timeout > 0.0) {
+            anyhow::bail!("--timeout: a positive number of seconds, got {}", self.timeout);
+        }
+        Ok(())
+    }
+
+    /// The problem asked for; ZDT1 in 10 variables when none is named.
+    fn problem(&self) -> Result<Problem> {
+        self.check()?;
+        if let Some(dir) = &self.case {
+            let scene = cases::scene_path(dir);
+            cases::prepare(dir, &scene, None)?;
+            return self.placement(&scene);
+        }
+        if let Some(scene) = &self.scene {
+            return self.placement(scene);
+        }
         let spec = match &self.definition {
             Some(path) => {
                 let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-                ProblemSpec::from_json(&bytes).with_context(|| format!("problem definition {}", path.display()))?
+                let spec =
+                    ProblemSpec::from_json(&bytes).with_context(|| format!("problem definition {}", path.display()))?;
+                if spec.scene().is_some() {
+                    anyhow::bail!(
+                        "problem definition {}: a placement is given by its scene bundle (--scene FILE)",
+                        path.display()
+                    );
+                }
+                spec
             }
-            None => ProblemSpec::Benchmark { problem: self.problem, dims: self.dims },
+            None => {
+                ProblemSpec::Benchmark { problem: self.problem.unwrap_or(Kind::Zdt1), dims: self.dims.unwrap_or(10) }
+            }
         };
         spec.space()?;
-        Ok(spec)
+        Ok(Problem::benchmark(spec))
+    }
+
+    fn placement(&self, scene: &std::path::Path) -> Result<Problem> {
+        self.check()?;
+        cases::placement(scene, self.iterations, self.timeout)
     }
 }
 
@@ -285,6 +371,19 @@ impl From<ApplicatorArg> for brachyfit_fem::generate::Applicator {
     }
 }
 
+/// `NAME=VALUE` with a finite value.
+fn setting(s: &str) -> Result<(String, f64)> {
+    let (name, value) =
+        s.split_once('=').with_context(|| format!("--params: `{s}` is not NAME=VALUE (e.g. force_x=-40)"))?;
+    let v: f64 = value
+        .trim()
+        .parse()
+        .ok()
+        .filter(|v: &f64| v.is_finite())
+        .with_context(|| format!("--params: `{name}` needs a finite number, got `{value}`"))?;
+    Ok((name.trim().to_string(), v))
+}
+
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
@@ -393,7 +492,10 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench(Bench::Coordinator { workers, budget, problem, dir }) => {
             logging("warn");
-            let spec = problem.spec()?;
+            if problem.is_placement() {
+                anyhow::bail!("bench coordinator measures the coordinator on a benchmark problem, not a placement");
+            }
+            let spec = problem.problem()?.spec;
             let f = runtime()?.block_on(bench::coordinator::run(spec, budget, workers as usize, dir))?;
             println!("workers  evaluations  seconds  evals/s  coordinator_cpu_s  cpu_us/eval");
             println!(
@@ -422,9 +524,15 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Run { problem, budget, seed, db, workers, worker_batch } => {
             logging("warn");
-            let spec = problem.spec()?;
+            let (problem, budget) = if problem.given() {
+                (problem.problem()?, budget.unwrap_or(3_000))
+            } else {
+                problem.check()?;
+                let scene = cases::builtin_scene(std::path::Path::new("."))?;
+                (problem.placement(&scene)?, budget.unwrap_or(cases::BUILTIN_BUDGET))
+            };
             runtime()?.block_on(daemon::run(daemon::RunOptions {
-                spec,
+                problem,
                 budget,
                 seed,
                 db,
@@ -433,8 +541,8 @@ fn run(cli: Cli) -> Result<()> {
             }))
         }
         Command::Study(Study::Submit { remote, problem, budget, seeds, name }) => {
-            let spec = problem.spec()?;
-            runtime()?.block_on(daemon::submit_study(&remote.get(), &name, &spec, &seeds, budget))
+            let problem = problem.problem()?;
+            runtime()?.block_on(daemon::submit_study(&remote.get(), &name, &problem, &seeds, budget))
         }
         Command::Status { remote } => {
             let status = runtime()?.block_on(daemon::status(&remote.get()))?;
@@ -448,6 +556,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Prepare { case, out, export } => {
             logging("warn");
             cases::prepare(&case, &out, export.as_deref())
+        }
+        Command::Simulate { scene, params, out, iterations, timeout, threads } => {
+            logging("warn");
+            if !(timeout.is_finite() && timeout > 0.0) {
+                anyhow::bail!("--timeout: a positive number of seconds, got {timeout}");
+            }
+            let settings = params.iter().map(|s| setting(s)).collect::<Result<Vec<_>>>()?;
+            let limits = brachyfit_case::evaluation::Limits {
+                iterations,
+                wall_clock: Duration::from_secs_f64(timeout),
+                threads: threads as usize,
+            };
+            cases::simulate(&scene, &settings, &out, limits)
         }
         Command::Export { db, run, what, out } => runtime()?.block_on(daemon::export(&db, run, &what, &out)),
         Command::Bench(Bench::Optimizer { problem, dims, budget, seeds, front_out, population, clusters, threads }) => {

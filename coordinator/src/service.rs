@@ -27,6 +27,8 @@ const MAX_TASKS_PER_LEASE: usize = 64;
 /// The longest a lease call waits for work.
 const MAX_WAIT: Duration = Duration::from_secs(30);
 const CHUNK: usize = 64 * 1024;
+/// The largest scene bundle a study may bring (the study's size compresses to a few MB).
+const MAX_SCENE_BYTES: usize = 256 << 20;
 
 #[derive(Clone)]
 pub struct Shared {
@@ -146,6 +148,7 @@ impl Work for Shared {
             error: (!r.error.is_empty()).then_some(r.error),
             seconds: r.seconds,
             problem: r.problem,
+            details: (!r.details.is_empty()).then_some(r.details),
         };
         let (verdict, durable) = {
             let mut d = self.dispatcher.lock().await;
@@ -194,11 +197,33 @@ impl Work for Shared {
             .problem_definition(&digest)
             .map(<[u8]>::to_vec)
             .ok_or_else(|| Status::not_found(format!("no problem with digest {digest}")))?;
-        let total = bytes.len() as u64;
-        let chunks: Vec<Result<ProblemChunk, Status>> =
-            bytes.chunks(CHUNK).map(|c| Ok(ProblemChunk { data: c.to_vec(), total_size: total })).collect();
-        Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+        Ok(Response::new(chunked(bytes)))
     }
+
+    type FetchSceneStream = Pin<Box<dyn Stream<Item = Result<ProblemChunk, Status>> + Send>>;
+
+    async fn fetch_scene(
+        &self,
+        request: Request<FetchSceneRequest>,
+    ) -> Result<Response<Self::FetchSceneStream>, Status> {
+        let digest = request.into_inner().digest;
+        // Read without holding the dispatcher: a bundle is megabytes.
+        let store = self.dispatcher.lock().await.store();
+        let bytes = store
+            .scene(&digest)
+            .await
+            .map_err(|e| Status::internal(format!("reading scene {digest}: {e:#}")))?
+            .ok_or_else(|| Status::not_found(format!("no scene bundle with digest {digest}")))?;
+        Ok(Response::new(chunked(bytes)))
+    }
+}
+
+/// `bytes` as a stream of chunks that each fit a message.
+fn chunked(bytes: Vec<u8>) -> Pin<Box<dyn Stream<Item = Result<ProblemChunk, Status>> + Send>> {
+    let total = bytes.len() as u64;
+    let chunks: Vec<Result<ProblemChunk, Status>> =
+        bytes.chunks(CHUNK).map(|c| Ok(ProblemChunk { data: c.to_vec(), total_size: total })).collect();
+    Box::pin(tokio_stream::iter(chunks))
 }
 
 #[tonic::async_trait]
@@ -220,6 +245,22 @@ impl Admin for Shared {
             return Err(Status::invalid_argument("seeds must be distinct"));
         }
         let name = if r.name.is_empty() { "study".to_string() } else { r.name };
+        if !r.scene.is_empty() {
+            let Some(expected) = spec.scene().map(str::to_owned) else {
+                return Err(Status::invalid_argument("a scene bundle came with a problem that names none"));
+            };
+            // Checked whole before it is kept: a bundle that workers would refuse is refused here.
+            let bytes = r.scene;
+            let bytes = tokio::task::spawn_blocking(move || {
+                brachyfit_case::bundle::Bundle::from_file_bytes(&bytes, Some(&expected)).map(|_| bytes)
+            })
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map_err(|e| Status::invalid_argument(format!("scene bundle: {e}")))?;
+            let store = self.dispatcher.lock().await.store();
+            let digest = spec.scene().unwrap_or_default();
+            store.put_scene(digest, &bytes).await.map_err(|e| Status::internal(format!("storing the scene: {e:#}")))?;
+        }
         let (study_id, run_ids) = self
             .dispatcher
             .lock()
@@ -246,6 +287,8 @@ impl Admin for Shared {
                 finished: s.finished,
                 archive_size: s.archive_size as u32,
                 seconds_per_evaluation_median: s.seconds_median,
+                seconds_per_evaluation_p10: s.seconds_p10,
+                seconds_per_evaluation_p90: s.seconds_p90,
             })
             .collect();
         Ok(Response::new(StatusReply { runs, live_leases: d.live_leases() as u32, workers: d.workers() as u32 }))
@@ -282,7 +325,13 @@ pub async fn serve(
     }
     let result = builder
         .add_service(WorkServer::with_interceptor(shared.clone(), check.clone()))
-        .add_service(AdminServer::with_interceptor(shared, check))
+        .add_service(
+            // A study may bring its scene bundle, megabytes in one message.
+            tonic::service::interceptor::InterceptedService::new(
+                AdminServer::new(shared).max_decoding_message_size(MAX_SCENE_BYTES),
+                check,
+            ),
+        )
         .serve_with_incoming_shutdown(incoming(listener), shutdown)
         .await
         .context("serving gRPC");

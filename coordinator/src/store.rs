@@ -35,6 +35,8 @@ pub struct Evaluation {
     pub worker: String,
     pub attempt: u32,
     pub seconds: f64,
+    /// The evaluator's report beside the objectives (JSON), if it gave one.
+    pub details: Option<String>,
 }
 
 /// A result waiting to be committed, with the state it completes, if any.
@@ -93,6 +95,27 @@ impl Store {
             .fetch_optional(&self.pool)
             .await?;
         Ok(row.map(|r| r.get::<Vec<u8>, _>(0)))
+    }
+
+    pub async fn put_scene(&self, digest: &str, bundle: &[u8]) -> Result<()> {
+        sqlx::query("INSERT OR IGNORE INTO scenes (digest, bundle) VALUES (?, ?)")
+            .bind(digest)
+            .bind(bundle)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    /// A scene bundle file's bytes by digest.
+    pub async fn scene(&self, digest: &str) -> Result<Option<Vec<u8>>> {
+        let row =
+            sqlx::query("SELECT bundle FROM scenes WHERE digest = ?").bind(digest).fetch_optional(&self.pool).await?;
+        Ok(row.map(|r| r.get::<Vec<u8>, _>(0)))
+    }
+
+    pub async fn has_scene(&self, digest: &str) -> Result<bool> {
+        let row = sqlx::query("SELECT 1 FROM scenes WHERE digest = ?").bind(digest).fetch_optional(&self.pool).await?;
+        Ok(row.is_some())
     }
 
     /// Creates a study and its runs with their initial optimiser states, in one
@@ -161,7 +184,7 @@ impl Store {
     /// Accepted results of one generation, in index order.
     pub async fn evaluations(&self, run: i64, generation: Option<u64>) -> Result<Vec<Evaluation>> {
         let rows = sqlx::query(
-            "SELECT run_id, generation, idx, params, objectives, violation, status, error, worker, attempt, seconds
+            "SELECT run_id, generation, idx, params, objectives, violation, status, error, worker, attempt, seconds, details
              FROM evaluations WHERE run_id = ? AND (? IS NULL OR generation = ?) ORDER BY generation, idx",
         )
         .bind(run)
@@ -186,6 +209,7 @@ impl Store {
                     worker: r.get(8),
                     attempt: r.get::<i64, _>(9) as u32,
                     seconds: r.get(10),
+                    details: r.get(11),
                 })
             })
             .collect()
@@ -200,8 +224,8 @@ impl Store {
             let e = &p.evaluation;
             let done = sqlx::query(
                 "INSERT OR IGNORE INTO evaluations
-                 (run_id, generation, idx, params, objectives, violation, status, error, worker, attempt, seconds)
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                 (run_id, generation, idx, params, objectives, violation, status, error, worker, attempt, seconds, details)
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             )
             .bind(e.run_id)
             .bind(e.generation as i64)
@@ -214,6 +238,7 @@ impl Store {
             .bind(&e.worker)
             .bind(e.attempt as i64)
             .bind(e.seconds)
+            .bind(e.details.as_deref())
             .execute(&mut *tx)
             .await?;
             anyhow::ensure!(

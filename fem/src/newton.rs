@@ -39,11 +39,15 @@ pub struct NewtonOptions {
     /// organs' surfaces by far less than a voxel; validation problems ask for 1e-9.
     pub tolerance: f64,
     pub deadline: Option<Instant>,
+    /// Iterations the whole solve may spend, counted in its workspace across calls (load
+    /// increments, volume rounds, sweep steps). Unlike `deadline`, it stops a crawl at the
+    /// same iterate on every machine.
+    pub budget: Option<usize>,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        NewtonOptions { max_iterations: 400, tolerance: 1e-6, deadline: None }
+        NewtonOptions { max_iterations: 400, tolerance: 1e-6, deadline: None, budget: None }
     }
 }
 
@@ -102,11 +106,23 @@ impl Stats {
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum End {
-    Converged { residual: f64 },
-    MaxIterations { residual: f64 },
-    Stalled { residual: f64 },
+    Converged {
+        residual: f64,
+    },
+    MaxIterations {
+        residual: f64,
+    },
+    Stalled {
+        residual: f64,
+    },
     NonFinite,
-    Deadline { residual: f64 },
+    Deadline {
+        residual: f64,
+    },
+    /// The solve's iteration budget is spent.
+    Budget {
+        residual: f64,
+    },
 }
 
 impl End {
@@ -115,7 +131,8 @@ impl End {
             End::Converged { residual }
             | End::MaxIterations { residual }
             | End::Stalled { residual }
-            | End::Deadline { residual } => residual,
+            | End::Deadline { residual }
+            | End::Budget { residual } => residual,
             End::NonFinite => f64::INFINITY,
         }
     }
@@ -249,6 +266,9 @@ pub fn minimize(
         let volumes_need_penalty = load.volumes.iter().any(|v| v.rho == 0.0);
         if residual <= tolerance(options.tolerance, load, &eval) && !volumes_need_penalty {
             return End::Converged { residual };
+        }
+        if options.budget.is_some_and(|b| ws.stats.iterations >= b) {
+            return End::Budget { residual };
         }
         let t2 = Instant::now();
         let mut cg: Option<(usize, Ending)> = None;

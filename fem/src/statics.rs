@@ -137,6 +137,10 @@ pub fn solve_system(system: &System, options: &StaticOptions) -> Simulation {
                     let seconds = started.elapsed().as_secs_f64();
                     return finish(Status::Timeout { residual, seconds }, x, &lambdas, &rhos, &ws, increments);
                 }
+                if let End::Budget { residual } = end {
+                    // Smaller increments cannot help a solve with nothing left to spend.
+                    return finish(Status::NotConverged { residual }, trial, &lambdas, &rhos, &ws, increments);
+                }
                 if end == End::NonFinite {
                     return finish(
                         Status::Diverged { displacement: f64::INFINITY },
@@ -248,7 +252,8 @@ fn increment(
                 .iter()
                 .zip(&load.volumes)
                 .any(|(l, v)| (system.lumen_volume(l, x) - v.target).abs() > v.allowed);
-            if last && round > 0 && short && !matches!(end, End::Deadline { .. } | End::NonFinite) {
+            if last && round > 0 && short && !matches!(end, End::Deadline { .. } | End::Budget { .. } | End::NonFinite)
+            {
                 return match blocked_shortfall(system, x, load) {
                     Some(_) => Increment::Infeasible,
                     None => Increment::Stuck(end),

@@ -226,6 +226,10 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
                     let seconds = started.elapsed().as_secs_f64();
                     return Ok(end(Status::Timeout { residual, seconds }, x, t, steps, &ws));
                 }
+                End::Budget { .. } => {
+                    // Graded as the share of the path still to go, as a sweep that gives up.
+                    return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws));
+                }
                 failed => {
                     tracing::debug!(t = s, dt, ?failed, "sweep step failed; halving it");
                     // Back to the last equilibrium's spheres before trying a shorter step.

@@ -23,6 +23,19 @@ fn bad_values_create_no_database() {
     fails_with(&["export", "--db", db, "--run", "1", "--what", "front", "--out", "x.csv"], "does not exist");
     fails_with(&["serve", "--listen", "not-an-address", "--db", db], "invalid value");
     fails_with(&["serve", "--lease-timeout-ms", "5", "--db", db], "lease-timeout-ms");
+    let missing = scratch.path("missing.scene");
+    let missing = missing.to_str().unwrap();
+    fails_with(&["run", "--scene", missing, "--db", db], "missing.scene");
+    fails_with(&["run", "--scene", missing, "--problem", "zdt1", "--db", db], "cannot be used with");
+    // Refused before the built-in phantom is written to the working directory.
+    fails_with(&["run", "--timeout=-1", "--db", db], "--timeout: a positive number");
+    assert!(!std::path::Path::new("brachyfit-phantom").exists());
+    let out = scratch.path("sim");
+    let out = out.to_str().unwrap();
+    fails_with(&["simulate", "--scene", missing, "--out", out], "missing.scene");
+    fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x"], "NAME=VALUE");
+    fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x=inf"], "finite number");
+    assert!(!std::path::Path::new(out).exists(), "no output folder was created");
     assert!(!std::path::Path::new(db).exists(), "no database was created");
     assert!(!std::path::Path::new("x.csv").exists());
 }

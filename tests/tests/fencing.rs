@@ -44,6 +44,7 @@ fn result_for(id: &str, t: &Task, f: [f64; 2]) -> SubmitRequest {
         error: String::new(),
         seconds: 0.0,
         problem: t.problem.clone(),
+        details: String::new(),
     }
 }
 
@@ -130,6 +131,10 @@ fn leases_and_results_are_fenced() {
         let mut negative = result_for(&id, &second, [0.5, 0.5]);
         negative.violation = -1.0;
         assert!(!good.submit(negative).await.unwrap().into_inner().accepted);
+        let mut garbled = result_for(&id, &second, [0.5, 0.5]);
+        garbled.details = "{\"dice\": [0.9,".into();
+        let reply = good.submit(garbled).await.unwrap().into_inner();
+        assert!(!reply.accepted && reply.reason.contains("JSON object"), "{reply:?}");
 
         // The late result arrives first: it is the task's first result and is taken; the
         // live lease's result is then a duplicate, acknowledged but not recorded again.

@@ -1,9 +1,11 @@
-//! What turns a parameter vector into objectives. Built in: the benchmark problems and the
-//! external command; the applicator simulation plugs in here later.
+//! What turns a parameter vector into objectives: the benchmark problems, the external
+//! command and the applicator placement.
 
 use std::time::Duration;
 
 use crate::external::External;
+use crate::placement::Placement;
+use brachyfit_case::bundle::Bundle;
 use brachyfit_common::benchmark::Benchmark;
 use brachyfit_common::problem::{ProblemError, ProblemSpec};
 
@@ -12,6 +14,8 @@ use brachyfit_common::problem::{ProblemError, ProblemSpec};
 pub struct Evaluated {
     pub objectives: Vec<f64>,
     pub violation: f64,
+    /// What the evaluator reports beside them (a JSON object), stored with the result.
+    pub details: Option<String>,
 }
 
 pub trait Evaluator: Send + Sync {
@@ -25,13 +29,24 @@ impl Evaluator for BenchmarkEvaluator {
     fn evaluate(&self, params: &[f64]) -> Result<Evaluated, String> {
         self.0.space().validate(params).map_err(|e| e.to_string())?;
         let f = self.0.evaluate(params).map_err(|e| e.to_string())?;
-        Ok(Evaluated { objectives: f.to_vec(), violation: 0.0 })
+        Ok(Evaluated { objectives: f.to_vec(), violation: 0.0, details: None })
     }
 }
 
-/// The evaluator a problem definition calls for.
-pub fn for_problem(spec: &ProblemSpec) -> Result<Box<dyn Evaluator>, ProblemError> {
+/// The evaluator a problem definition calls for; a placement needs its scene bundle.
+pub fn for_problem(spec: &ProblemSpec, scene: Option<Bundle>) -> Result<Box<dyn Evaluator>, ProblemError> {
     match spec {
+        ProblemSpec::Placement { iterations, timeout_seconds, .. } => {
+            spec.space()?;
+            let bundle = scene.ok_or_else(|| ProblemError::Placement("the scene bundle is missing".into()))?;
+            let limits = brachyfit_case::evaluation::Limits {
+                iterations: *iterations,
+                wall_clock: Duration::from_secs_f64(*timeout_seconds),
+                // A worker is one process per core.
+                threads: 1,
+            };
+            Ok(Box::new(Placement::new(bundle, limits).map_err(ProblemError::Placement)?))
+        }
         ProblemSpec::Benchmark { problem, dims } => Ok(Box::new(BenchmarkEvaluator(Benchmark::new(*problem, *dims)?))),
         ProblemSpec::External { command, objectives, timeout_seconds, .. } => {
             spec.space()?;
@@ -47,8 +62,11 @@ mod tests {
 
     #[test]
     fn benchmark_evaluator() {
-        let e = for_problem(&ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 }).unwrap();
-        assert_eq!(e.evaluate(&[0.25, 0.0, 0.0]).unwrap(), Evaluated { objectives: vec![0.25, 0.5], violation: 0.0 });
+        let e = for_problem(&ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 }, None).unwrap();
+        assert_eq!(
+            e.evaluate(&[0.25, 0.0, 0.0]).unwrap(),
+            Evaluated { objectives: vec![0.25, 0.5], violation: 0.0, details: None }
+        );
         assert!(e.evaluate(&[0.25]).unwrap_err().contains("3 parameters"));
     }
 }

@@ -119,7 +119,7 @@ impl Evaluator for External {
                     if objectives.len() != self.objectives {
                         return Err(format!("expected {} objectives, got {}", self.objectives, objectives.len()));
                     }
-                    return Ok(Evaluated { objectives, violation: answer.violation.unwrap_or(0.0) });
+                    return Ok(Evaluated { objectives, violation: answer.violation.unwrap_or(0.0), details: None });
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     stop(running);
@@ -157,7 +157,10 @@ mod tests {
         // Answers with the request id taken from the line (`"id": N` is its second field).
         let echo = r#"while read -r line; do id=$(echo "$line" | sed 's/.*"id":\([0-9]*\).*/\1/'); echo "{\"id\":$id,\"objectives\":[1.5,2.5],\"violation\":0.25}"; done"#;
         let e = sh(echo, 5_000);
-        assert_eq!(e.evaluate(&[0.1]).unwrap(), Evaluated { objectives: vec![1.5, 2.5], violation: 0.25 });
+        assert_eq!(
+            e.evaluate(&[0.1]).unwrap(),
+            Evaluated { objectives: vec![1.5, 2.5], violation: 0.25, details: None }
+        );
         assert_eq!(e.evaluate(&[0.2]).unwrap().objectives, vec![1.5, 2.5]);
 
         let dies = sh("read -r line; exit 3", 5_000);

@@ -3,4 +3,5 @@
 
 pub mod evaluator;
 pub mod external;
+pub mod placement;
 pub mod pull;

@@ -14,7 +14,8 @@ use tonic::{Code, Request, Status};
 use tracing::{info, warn};
 
 use crate::evaluator::{self, Evaluator};
-use brachyfit_common::problem::ProblemSpec;
+use brachyfit_case::bundle::Bundle;
+use brachyfit_common::problem::{ProblemSpec, is_digest};
 use brachyfit_proto::v1::work_client::WorkClient;
 use brachyfit_proto::v1::*;
 
@@ -199,7 +200,17 @@ async fn serve(
         for digest in std::mem::take(&mut wanted) {
             if let std::collections::hash_map::Entry::Vacant(slot) = held.problems.entry(digest) {
                 let spec = fetch(settings, client, slot.key()).await.map_err(|e| SessionEnd::Retry(e, worked))?;
-                let evaluator = evaluator::for_problem(&spec).map_err(|e| SessionEnd::Fatal(e.into()))?;
+                let scene = match spec.scene() {
+                    Some(scene) => {
+                        Some(fetch_scene(settings, client, scene).await.map_err(|e| SessionEnd::Retry(e, worked))?)
+                    }
+                    None => None,
+                };
+                // Preparing a scene's targets takes a second or so: off the runtime's threads.
+                let evaluator = tokio::task::spawn_blocking(move || evaluator::for_problem(&spec, scene))
+                    .await
+                    .map_err(|e| SessionEnd::Fatal(anyhow!("preparing the evaluator panicked: {e}")))?
+                    .map_err(|e| SessionEnd::Fatal(e.into()))?;
                 slot.insert(Arc::from(evaluator));
             }
         }
@@ -227,9 +238,9 @@ async fn serve(
                 None => Err(format!("worker does not hold problem {}", task.problem)),
             };
             let seconds = start.elapsed().as_secs_f64();
-            let (objectives, violation, error) = match result {
-                Ok(r) => (r.objectives, r.violation, String::new()),
-                Err(reason) => (Vec::new(), 0.0, reason),
+            let (objectives, violation, error, details) = match result {
+                Ok(r) => (r.objectives, r.violation, String::new(), r.details.unwrap_or_default()),
+                Err(reason) => (Vec::new(), 0.0, reason, String::new()),
             };
             let request = SubmitRequest {
                 worker_id: id.into(),
@@ -242,6 +253,7 @@ async fn serve(
                 error,
                 seconds,
                 problem: task.problem.clone(),
+                details,
             };
             let mut client = client.clone();
             let in_flight = in_flight.clone();
@@ -267,7 +279,7 @@ async fn serve(
 /// The problem definition with `digest`, from the local cache or the coordinator; either
 /// way verified against the digest before use.
 async fn fetch(settings: &Settings, client: &mut Client, digest: &str) -> Result<ProblemSpec> {
-    if digest.len() != 64 || !digest.bytes().all(|b| b.is_ascii_hexdigit()) {
+    if !is_digest(digest) {
         bail!("coordinator named a malformed problem digest {digest:?}");
     }
     let path = settings.cache.join(format!("{digest}.json"));
@@ -277,21 +289,56 @@ async fn fetch(settings: &Settings, client: &mut Client, digest: &str) -> Result
             Err(e) => warn!("cached problem {} is unusable ({e}); fetching again", path.display()),
         }
     }
-    let mut stream = client.fetch_problem(FetchProblemRequest { digest: digest.into() }).await?.into_inner();
+    let stream = client.fetch_problem(FetchProblemRequest { digest: digest.into() }).await?.into_inner();
+    let bytes = collect(stream, digest).await?;
+    let spec = ProblemSpec::verified(&bytes, digest)?;
+    cache(&path, &bytes)?;
+    info!(problem = digest, "problem fetched");
+    Ok(spec)
+}
+
+/// The scene bundle with `digest`, from the local cache or the coordinator, checked whole.
+async fn fetch_scene(settings: &Settings, client: &mut Client, digest: &str) -> Result<Bundle> {
+    if !is_digest(digest) {
+        bail!("a problem named a malformed scene digest {digest:?}");
+    }
+    let path = settings.cache.join(format!("{digest}.scene"));
+    let check = |bytes: Vec<u8>| {
+        let digest = digest.to_owned();
+        tokio::task::spawn_blocking(move || Bundle::from_file_bytes(&bytes, Some(&digest)).map(|(b, _)| (b, bytes)))
+    };
+    if let Ok(bytes) = std::fs::read(&path) {
+        match check(bytes).await? {
+            Ok((bundle, _)) => return Ok(bundle),
+            Err(e) => warn!("cached scene {} is unusable ({e}); fetching again", path.display()),
+        }
+    }
+    let stream = client.fetch_scene(FetchSceneRequest { digest: digest.into() }).await?.into_inner();
+    let bytes = collect(stream, digest).await?;
+    let (bundle, bytes) = check(bytes).await?.map_err(|e| anyhow!("scene {digest} from the coordinator: {e}"))?;
+    cache(&path, &bytes)?;
+    info!(scene = digest, bytes = bytes.len(), "scene fetched");
+    Ok(bundle)
+}
+
+async fn collect(mut stream: tonic::Streaming<ProblemChunk>, digest: &str) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
     while let Some(chunk) = stream.message().await? {
         bytes.extend_from_slice(&chunk.data);
         if bytes.len() as u64 > chunk.total_size {
-            bail!("problem {digest}: more bytes than announced");
+            bail!("{digest}: more bytes than announced");
         }
     }
-    let spec = ProblemSpec::verified(&bytes, digest)?;
-    // Several workers may share a cache directory: each writes its own temporary file.
-    let tmp = path.with_extension(format!("json.{}.tmp", std::process::id()));
-    std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("renaming {}", tmp.display()))?;
-    info!(problem = digest, "problem fetched");
-    Ok(spec)
+    Ok(bytes)
+}
+
+/// Several workers may share a cache directory: each writes its own temporary file and
+/// renames it into place.
+fn cache(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!("{name}.{}.tmp", std::process::id()));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
 }
 
 /// On shutdown: hand back the leases still held, so their tasks go out at once instead of

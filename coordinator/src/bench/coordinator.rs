@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use crate::daemon::{RunOptions, run_local};
+use crate::daemon::{Problem, RunOptions, run_local};
 use brachyfit_common::problem::ProblemSpec;
 
 #[derive(Debug, Serialize)]
@@ -38,7 +38,14 @@ pub async fn run(spec: ProblemSpec, budget: u64, workers: usize, dir: Option<Pat
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let cpu_before = cpu_seconds()?;
     // Microsecond evaluations: leases of several tasks, so round trips do not dominate.
-    let opts = RunOptions { spec, budget, seed: 1, db: dir.join("bench.db"), workers, worker_batch: 4 };
+    let opts = RunOptions {
+        problem: Problem::benchmark(spec),
+        budget,
+        seed: 1,
+        db: dir.join("bench.db"),
+        workers,
+        worker_batch: 4,
+    };
     let report = run_local(&opts, false).await?.context("interrupted")?;
     let cpu = cpu_seconds()? - cpu_before;
     let _ = std::fs::remove_dir_all(&dir);

@@ -1,0 +1,302 @@
+//! One evaluation of a placement as the optimiser sees it: the scene simulated under a
+//! parameter vector, scored against the planning contours, and a failed simulation graded
+//! into a constraint violation.
+//!
+//! The study scored every failed simulation as Dice 0, which tells the optimiser nothing
+//! about how near to working a setting was. Here a failure keeps the Dice of the state it
+//! reached as its objectives and gets a violation that grows with how badly it failed, in
+//! tiers (an unreachable bladder volume is nearer to a usable setting than a solve that did
+//! not converge, which is nearer than a padding that could not be swept in, than tangled
+//! or inverted tissue, than a divergence), graded within each tier by the failure's own
+//! magnitude: `tier + m / (1 + m)`, so tiers never overlap.
+//!
+//! Everything the objectives depend on is deterministic; only the timings differ between
+//! machines. A wall-clock timeout is not a result (where it stops depends on the machine),
+//! so it is an error here; the iteration budget is what bounds a crawl reproducibly.
+
+use crate::bundle::Bundle;
+use crate::distance;
+use crate::isosurface::{IsoOptions, extract};
+use crate::simulate::{Outcome, Params, Stage, simulate};
+use crate::surface::{TriSurface, outer_wall};
+use crate::voxelize::voxelize;
+use brachyfit_fem::statics::StaticOptions;
+use brachyfit_fem::status::Status;
+use brachyfit_fem::sweep::SweepOptions;
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+/// RMS samples per organ and evaluation: the study's 200,000 would cost more than the
+/// simulation; at 20,000 the sampling error of the RMS is well under one per cent.
+pub const RMS_SAMPLES: usize = 20_000;
+/// The samples' seed: every evaluation samples alike, so RMS values compare.
+const RMS_SEED: u64 = 7;
+
+/// How one evaluation is bounded.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Newton iterations for the padding's sweep and the equilibrium together.
+    pub iterations: usize,
+    pub wall_clock: Duration,
+    /// Threads for the per-element terms: any number gives the same bits.
+    pub threads: usize,
+}
+
+/// A scene bundle with its targets prepared for scoring, evaluated any number of times.
+pub struct Evaluation {
+    pub bundle: Bundle,
+    dice: [crate::dice::Target; 2],
+    grid: crate::grid::Grid,
+    /// The planning contours as surfaces, for the RMS distance.
+    surfaces: [distance::Target; 2],
+    statics: StaticOptions,
+    sweeping: SweepOptions,
+}
+
+/// What one evaluation found.
+#[derive(Clone, Debug, Serialize)]
+pub struct Scored {
+    pub params: Params,
+    pub status: Status,
+    /// The stage the simulation ended in.
+    pub stage: Stage,
+    /// Dice of the vagina-uterus and the bladder against the planning contours.
+    pub dice: [f64; 2],
+    /// RMS distance (mm) from each simulated organ's outer surface to its planning contour.
+    pub rms: [f64; 2],
+    /// 0 when the simulation succeeded, else the graded failure (module comment).
+    pub violation: f64,
+    /// The bladder's lumen volume reached (cm^3).
+    pub bladder_volume: f64,
+    pub iterations: usize,
+    pub simulation_seconds: f64,
+    pub scoring_seconds: f64,
+    /// Each organ's nodes at the end (vagina-uterus, bladder).
+    #[serde(skip)]
+    pub positions: Vec<Vec<nalgebra::Vector3<f64>>>,
+}
+
+impl Scored {
+    /// The optimiser's objectives, both minimised.
+    pub fn objectives(&self) -> [f64; 2] {
+        [1.0 - self.dice[0], 1.0 - self.dice[1]]
+    }
+}
+
+impl Evaluation {
+    pub fn new(bundle: Bundle, limits: Limits) -> Result<Evaluation, String> {
+        let map = bundle.targets.labels()?;
+        let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
+        let target = |label: u16| {
+            crate::dice::Target::new(&map, label).ok_or_else(|| format!("the planning map has no label {label}"))
+        };
+        let dice = [target(labels[0])?, target(labels[1])?];
+        let surface = |label: u16| -> Result<distance::Target, String> {
+            let parts = extract(&map, &[label], &IsoOptions::default()).map_err(|e| e.to_string())?;
+            distance::Target::new(&join(parts))
+                .ok_or_else(|| format!("the planning contour of label {label} gives no surface"))
+        };
+        let surfaces = [surface(labels[0])?, surface(labels[1])?];
+        let threads = limits.threads.max(1);
+        let mut statics = StaticOptions { wall_clock: limits.wall_clock, threads, ..StaticOptions::default() };
+        statics.newton.budget = Some(limits.iterations);
+        let sweeping = SweepOptions { wall_clock: limits.wall_clock, threads, ..SweepOptions::default() };
+        Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping })
+    }
+
+    /// Simulates and scores `p`; an `Err` is an evaluation with no result (a scene the
+    /// solver refuses, or the wall clock).
+    pub fn evaluate(&self, p: &Params) -> Result<Scored, String> {
+        let b = &self.bundle;
+        let out: Outcome =
+            simulate(&b.scene, &b.padding, p, &self.statics, &self.sweeping).map_err(|e| e.to_string())?;
+        if let Status::Timeout { .. } = out.status {
+            return Err(format!("{} (a wall-clock limit, so not a result)", out.status));
+        }
+        let simulation_seconds = out.seconds;
+        let scoring = Instant::now();
+        let mut dice = [0.0; 2];
+        let mut rms = [f64::INFINITY; 2];
+        for k in 0..2 {
+            let x = &out.positions[k];
+            if !x.iter().all(|v| v.iter().all(|c| c.is_finite())) {
+                continue;
+            }
+            let outer = outer_wall(&b.scene.bodies[k].mesh, x);
+            if let Ok(runs) = voxelize(&self.grid, &outer.vertices, &outer.triangles) {
+                dice[k] = self.dice[k].dice(&runs);
+            }
+            rms[k] = distance::rms(&outer, &self.surfaces[k], RMS_SAMPLES, RMS_SEED);
+        }
+        Ok(Scored {
+            params: *p,
+            violation: violation(&out.status, out.stage),
+            status: out.status,
+            stage: out.stage,
+            dice,
+            rms,
+            bladder_volume: out.bladder_volume,
+            iterations: out.iterations,
+            simulation_seconds,
+            scoring_seconds: scoring.elapsed().as_secs_f64(),
+            positions: out.positions,
+        })
+    }
+}
+
+/// The graded violation of a simulation's end (module comment).
+pub fn violation(status: &Status, stage: Stage) -> f64 {
+    let graded = |tier: f64, m: f64| if m.is_finite() { tier + m.max(0.0) / (1.0 + m.max(0.0)) } else { tier + 1.0 };
+    match *status {
+        Status::Converged { .. } => 0.0,
+        // The bladder's volume short by `shortfall` mm^3: in cm^3.
+        Status::Infeasible { shortfall } => graded(0.0, shortfall / 1e3),
+        // The residual in decades above the tolerance the solve was asked for.
+        Status::NotConverged { residual } if stage == Stage::Loading => {
+            graded(1.0, (residual / brachyfit_fem::newton::NewtonOptions::default().tolerance).log10())
+        }
+        // The share of the padding's path not reached.
+        Status::NotConverged { residual } => graded(2.0, residual),
+        Status::Interpenetration { crossings } => graded(3.0, crossings as f64 / 100.0),
+        Status::InvertedElements { count, .. } => graded(3.0, count as f64 / 100.0),
+        Status::Diverged { displacement } => graded(4.0, displacement / 100.0),
+        // Not a result; `evaluate` refuses it before grading.
+        Status::Timeout { .. } => 5.0,
+    }
+}
+
+/// Both organs' outer regions at `positions` as labels on `grid` (where they overlap, the
+/// vagina-uterus's): the masks that Dice scores, as a viewer shows them.
+pub fn masks(
+    scene: &brachyfit_fem::scene::Scene,
+    positions: &[Vec<nalgebra::Vector3<f64>>],
+    grid: &crate::grid::Grid,
+    labels: [u16; 2],
+) -> Result<crate::grid::LabelMap, crate::voxelize::VoxelizeError> {
+    let mut masks = crate::grid::LabelMap::new(grid.clone());
+    for (k, b) in scene.bodies.iter().enumerate().take(2) {
+        let outer = outer_wall(&b.mesh, &positions[k]);
+        let runs = voxelize(grid, &outer.vertices, &outer.triangles)?;
+        for (l, inside) in masks.labels.iter_mut().zip(runs.mask()) {
+            if inside && *l == 0 {
+                *l = labels[k];
+            }
+        }
+    }
+    Ok(masks)
+}
+
+/// The components of a surface as one surface.
+fn join(parts: Vec<TriSurface>) -> TriSurface {
+    let mut all = TriSurface { vertices: Vec::new(), triangles: Vec::new() };
+    for p in parts {
+        let base = all.vertices.len() as u32;
+        all.vertices.extend(p.vertices);
+        all.triangles.extend(p.triangles.into_iter().map(|t| t.map(|v| v + base)));
+    }
+    all
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bundle::{Report, Targets};
+    use crate::grid::Grid;
+    use crate::quality::Quality;
+    use brachyfit_fem::generate::{Applicator, study_scene};
+    use nalgebra::Vector3;
+
+    /// A small two-organ scene whose targets are its own start state's masks. Without the
+    /// rigid surfaces: at this coarseness the cavity's polyhedron cuts into the organs.
+    fn own_start() -> Bundle {
+        let mut scene = study_scene(0.1, Applicator::Rod);
+        scene.rigid.clear();
+        let grid = Grid::axis_aligned([66, 40, 90], [1.0, 1.0, 1.0], Vector3::new(-18.0, -20.0, -44.0));
+        let start: Vec<Vec<_>> = scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
+        let map = masks(&scene, &start, &grid, [1, 2]).unwrap();
+        let quality = Quality {
+            nodes: 0,
+            tets: 0,
+            min_dihedral: 0.0,
+            max_dihedral: 0.0,
+            below_10_degrees: 0,
+            volume: 0.0,
+            boundary_volumes: vec![],
+            problem: None,
+        };
+        Bundle {
+            format: crate::bundle::FORMAT.into(),
+            case: "own-start".into(),
+            convention: crate::grid::Convention::Ras,
+            padding: vec![Vector3::new(0.0, 0.0, -20.0); 4],
+            targets: Targets::new(&map, 1, 2),
+            scene,
+            report: Report {
+                vagina_uterus: quality.clone(),
+                bladder: quality,
+                cavity_vertices: 0,
+                applicator_vertices: 0,
+                dropped: [(0, 0.0); 2],
+                fixed_nodes: [0; 2],
+                spacers: 0,
+                insertion_steps: 0,
+                applicator_clearance: 0.0,
+                start_dice: [1.0; 2],
+            },
+        }
+    }
+
+    fn limits(iterations: usize, threads: usize) -> Limits {
+        Limits { iterations, wall_clock: Duration::from_secs(600), threads }
+    }
+
+    #[test]
+    fn a_scene_scored_against_its_own_start_state_fits_at_rest_and_less_when_pushed() {
+        let e = Evaluation::new(own_start(), limits(400, 1)).unwrap();
+        let rest = e.evaluate(&Params::defaults(&e.bundle.scene)).unwrap();
+        assert!(rest.status.is_converged() && rest.violation == 0.0, "{rest:?}");
+        assert!(rest.dice.iter().all(|d| *d > 0.99), "{:?}", rest.dice);
+        // The contours are a 1 mm isosurface of the masks: within a voxel of the mesh.
+        assert!(rest.rms.iter().all(|r| *r < 0.6), "{:?}", rest.rms);
+        let pushed =
+            Params { force: [-10.0, 0.0, 5.0], vagina_uterus_modulus: 0.5, ..Params::defaults(&e.bundle.scene) };
+        let moved = e.evaluate(&pushed).unwrap();
+        assert!(moved.status.is_converged() && moved.violation == 0.0, "{moved:?}");
+        assert!(moved.dice[0] < rest.dice[0] - 0.02 && moved.rms[0] > rest.rms[0] + 0.3, "{moved:?}");
+        assert_eq!(moved.objectives(), [1.0 - moved.dice[0], 1.0 - moved.dice[1]]);
+        // The same bits again, and on two threads.
+        let again = Evaluation::new(own_start(), limits(400, 2)).unwrap().evaluate(&pushed).unwrap();
+        assert_eq!(again.objectives().map(f64::to_bits), moved.objectives().map(f64::to_bits));
+        assert_eq!(again.rms.map(f64::to_bits), moved.rms.map(f64::to_bits));
+        // An iteration budget stops the solve at the same iterate, graded as not converged.
+        let short = Evaluation::new(own_start(), limits(3, 1)).unwrap();
+        let cut = short.evaluate(&pushed).unwrap();
+        assert_eq!(cut.iterations, 3, "{cut:?}");
+        assert!(matches!(cut.status, Status::NotConverged { .. }) && (1.0..2.0).contains(&cut.violation), "{cut:?}");
+        let cut_again = short.evaluate(&pushed).unwrap();
+        assert_eq!(cut_again.objectives().map(f64::to_bits), cut.objectives().map(f64::to_bits));
+    }
+
+    #[test]
+    fn tiers_order_failures_and_grade_within_each() {
+        let loading = |s: Status| violation(&s, Stage::Loading);
+        let order = [
+            loading(Status::Converged { residual: 1e-7 }),
+            loading(Status::Infeasible { shortfall: 10.0 }),
+            loading(Status::Infeasible { shortfall: 1e5 }),
+            loading(Status::NotConverged { residual: 1e-5 }),
+            loading(Status::NotConverged { residual: 1e-2 }),
+            violation(&Status::NotConverged { residual: 0.1 }, Stage::Padding),
+            violation(&Status::NotConverged { residual: 0.9 }, Stage::Padding),
+            loading(Status::Interpenetration { crossings: 3 }),
+            loading(Status::InvertedElements { count: 500, min_volume_ratio: -0.1 }),
+            loading(Status::Diverged { displacement: 1e3 }),
+            loading(Status::Diverged { displacement: f64::INFINITY }),
+        ];
+        assert_eq!(order[0], 0.0);
+        for w in order.windows(2) {
+            assert!(w[0] < w[1], "{order:?}");
+        }
+        assert!(order.iter().all(|v| v.is_finite() && *v <= 5.0));
+    }
+}

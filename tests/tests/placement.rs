@@ -1,0 +1,153 @@
+//! The default phantom becomes a case folder, the case a scene bundle, the bundle a
+//! calibration run on worker processes, through the binaries as a user runs them: the
+//! insertion and the placement simulation must succeed on the anatomy as shipped, the
+//! scene must reach the workers, and a result must not depend on the process that computed
+//! it. No unit test exercises this whole.
+
+use brachyfit_tests::{Daemon, Scratch, run};
+use serde_json::Value;
+
+fn last_json(out: &std::process::Output) -> Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "failed:\n{stdout}\n{stderr}");
+    serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("the last line is JSON")
+}
+
+/// The points of a VTU file as written by `brachyfit`: as many as it declares, all finite.
+fn vtu_points(path: &std::path::Path) -> usize {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(text.starts_with("<?xml") && text.trim_end().ends_with("</VTKFile>"), "{}", path.display());
+    let declared: usize = text.split("NumberOfPoints=\"").nth(1).unwrap().split('"').next().unwrap().parse().unwrap();
+    let points = text.split("<Points>").nth(1).unwrap().split("</Points>").next().unwrap();
+    let rows: Vec<&str> = points.lines().filter(|l| !l.starts_with('<') && !l.is_empty()).collect();
+    assert_eq!(rows.len(), declared, "{}", path.display());
+    for r in rows {
+        let c: Vec<f64> = r.split(' ').map(|v| v.parse().unwrap()).collect();
+        assert!(c.len() == 3 && c.iter().all(|v| v.is_finite()), "{r}");
+    }
+    declared
+}
+
+#[test]
+fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
+    let scratch = Scratch::new("phantom-prepare");
+    let case = scratch.path("case");
+    let made = last_json(&run("brachyfit", &["phantom", "--out", case.to_str().unwrap()]));
+    eprintln!("{made}");
+    for file in ["case.toml", "diagnostic.nii.gz", "planning.nii.gz", "applicator.stl"] {
+        assert!(case.join(file).is_file(), "{file} missing");
+    }
+    let phantom = &made["phantom"];
+    assert!(phantom["truth_status"].as_str().unwrap().starts_with("converged"), "{phantom}");
+    for v in phantom["planning_volumes"].as_array().unwrap() {
+        assert!((20.0..300.0).contains(&v.as_f64().unwrap()), "planning volume {v} cm^3");
+    }
+
+    let scene = scratch.path("scene.bundle");
+    let prepared =
+        last_json(&run("brachyfit", &["prepare", "--case", case.to_str().unwrap(), "--out", scene.to_str().unwrap()]));
+    eprintln!("{prepared}");
+    let report = &prepared["report"];
+    // The target comes from another model: the start state overlaps it, but not wholly.
+    for d in report["start_dice"].as_array().unwrap() {
+        assert!((0.3..0.97).contains(&d.as_f64().unwrap()), "start Dice {d}");
+    }
+    assert!(report["applicator_clearance"].as_f64().unwrap() > 0.0, "{report}");
+    for (organ, nodes) in [("vagina_uterus", 1_000..2_000), ("bladder", 300..700)] {
+        let q = &report[organ];
+        assert!(q["problem"].is_null(), "{organ}: {q}");
+        assert!(nodes.contains(&q["nodes"].as_u64().unwrap()), "{organ}: {q}");
+    }
+    // The bundle on disk is whole: it reads back under the digest printed.
+    let digest = prepared["digest"].as_str().unwrap();
+    brachyfit_case::bundle::Bundle::read(&scene, Some(digest)).expect("the bundle reads back");
+    let scene = scene.to_str().unwrap();
+
+    // One evaluation by hand at the defaults (no force, no padding, the bladder as it is):
+    // the start state, scored as `prepare` scored it.
+    let sim = scratch.path("sim");
+    let one = last_json(&run("brachyfit", &["simulate", "--scene", scene, "--out", sim.to_str().unwrap()]));
+    eprintln!("{one}");
+    assert_eq!(one["status"], "converged", "{one}");
+    assert_eq!(one["violation"], 0.0);
+    for (organ, start) in [("vagina_uterus", &report["start_dice"][0]), ("bladder", &report["start_dice"][1])] {
+        let d = one["dice"][organ].as_f64().unwrap();
+        assert!((d - start.as_f64().unwrap()).abs() < 0.01, "{organ}: Dice {d}, start {start}");
+        let rms = one["rms_mm"][organ].as_f64().unwrap();
+        assert!((0.1..20.0).contains(&rms), "{organ}: RMS {rms} mm");
+    }
+    assert_eq!(vtu_points(&sim.join("vagina-uterus-simulated.vtu")) as u64, report["vagina_uterus"]["nodes"]);
+    assert_eq!(vtu_points(&sim.join("bladder-simulated.vtu")) as u64, report["bladder"]["nodes"]);
+    let masks =
+        brachyfit_case::nifti::read_labels(&sim.join("simulated-masks.nii.gz"), brachyfit_case::grid::Convention::Ras)
+            .unwrap();
+    for label in [1, 2] {
+        assert!(masks.labels.contains(&label), "label {label} missing from the masks");
+    }
+    let name = |k: usize| brachyfit_common::placement::NAMES[k];
+    let bad = run("brachyfit", &["simulate", "--scene", scene, "--out", "x", "--params", "padding_1=50"]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("`padding_1`"));
+    assert!(!std::path::Path::new("x").exists(), "nothing written for a refused setting");
+
+    // A short calibration on two worker processes, which fetch the scene from the
+    // coordinator; a small iteration budget keeps each evaluation short (most of the box
+    // then ends not converged, graded, which is what this run must store too).
+    let db = scratch.path("run.db");
+    let budget = "6";
+    let iterations = "12";
+    let args = ["run", "--scene", scene, "--budget", budget, "--iterations", iterations, "--workers", "2"];
+    let done = last_json(&run("brachyfit", &[&args[..], &["--db", db.to_str().unwrap()]].concat()));
+    assert_eq!(done["evaluations"], 6, "{done}");
+    let csv = scratch.path("evaluations.csv");
+    let export = ["export", "--db", db.to_str().unwrap(), "--run", "1", "--what", "evaluations"];
+    let out = run("brachyfit", &[&export[..], &["--out", csv.to_str().unwrap()]].concat());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[11..21], brachyfit_common::placement::NAMES, "the parameters by name");
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 6);
+    // The same parameters in another process, on two threads: the same bits.
+    for row in &rows[..2] {
+        let c: Vec<&str> = row.split(',').collect();
+        assert_eq!(c[3], "ok", "{row}");
+        assert!(row.contains("\"\"dice\"\":["), "the worker's details are stored: {row}");
+        let params: Vec<String> = (0..10).map(|k| format!("{}={}", name(k), c[11 + k])).collect();
+        let again = scratch.path(&format!("again-{}", c[2]));
+        let one = last_json(&run(
+            "brachyfit",
+            &[
+                "simulate",
+                "--scene",
+                scene,
+                "--out",
+                again.to_str().unwrap(),
+                "--iterations",
+                iterations,
+                "--threads",
+                "2",
+                "--params",
+                &params.join(","),
+            ],
+        ));
+        let f: Vec<f64> = [c[4], c[5]].iter().map(|v| v.parse().unwrap()).collect();
+        let g: Vec<f64> = one["objectives"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert_eq!(
+            f.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            g.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        assert_eq!(c[6].parse::<f64>().unwrap().to_bits(), one["violation"].as_f64().unwrap().to_bits(), "{row}");
+    }
+
+    // A study submitted to a daemon brings its scene bundle along (checked whole there); a
+    // second study of the same scene finds it stored.
+    let daemon = Daemon::start(&scratch.0, 30_000);
+    for seed in ["1", "2"] {
+        let out = daemon.cli(&["study", "submit", "--scene", scene, "--budget", "2", "--seeds", seed]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let status = String::from_utf8(daemon.cli(&["status"]).stdout).unwrap();
+    assert_eq!(status.lines().count(), 4, "a header, two runs, the workers: {status}");
+}
