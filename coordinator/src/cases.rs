@@ -111,8 +111,11 @@ pub fn placement(scene: &Path, iterations: usize, timeout_seconds: f64) -> Resul
 
 /// The phantom `brachyfit run` optimises when told nothing.
 pub const BUILTIN_CASE: &str = "patient1-utrecht";
-/// Its default budget: about ten minutes on a 2-core machine.
-pub const BUILTIN_BUDGET: u64 = 300;
+/// Its default budget: two generations of the smallest population MAMaLGaM allows in ten
+/// dimensions (80), the least that is an optimisation rather than a sample. Meant to take
+/// about ten minutes on a 2-core machine; at today's cost of an evaluation (a median of
+/// 90 s on the box's first generation) it takes about two hours.
+pub const BUILTIN_BUDGET: u64 = 160;
 
 /// The built-in phantom's scene in `dir`: its case folder `brachyfit-phantom` and scene
 /// `brachyfit-phantom.scene`, each made once (both are deterministic) and reused after.

@@ -278,14 +278,15 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
             let width = 30usize;
             let filled = ((width as f64 * evals as f64 / budget as f64) as usize).min(width);
             eprint!(
-                "\r[{}{}] {evals}/{budget} evaluations  {rate:.0}/s  ETA {eta:.0} s   ",
+                "\r[{}{}] {evals}/{budget} evaluations  {}  ETA {eta:.0} s   ",
                 "#".repeat(filled),
-                " ".repeat(width - filled)
+                " ".repeat(width - filled),
+                pace(rate)
             );
             let _ = std::io::stderr().flush();
         } else if progress && (done || last_line.elapsed() >= Duration::from_secs(10)) {
             // Logs and batch jobs get a line every ten seconds instead of a redrawn bar.
-            eprintln!("{evals}/{budget} evaluations, {rate:.0}/s, ETA {eta:.0} s");
+            eprintln!("{evals}/{budget} evaluations, {}, ETA {eta:.0} s", pace(rate));
             last_line = Instant::now();
         }
         if done {
@@ -318,6 +319,17 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
         archive_size: s.archive_size,
         seconds: started.elapsed().as_secs_f64(),
     }))
+}
+
+/// Evaluations per second, or seconds per evaluation when they are slower than one a second.
+fn pace(rate: f64) -> String {
+    if rate >= 1.0 {
+        format!("{rate:.0}/s")
+    } else if rate > 0.0 {
+        format!("{:.0} s each", 1.0 / rate)
+    } else {
+        "-".into()
+    }
 }
 
 /// `brachyfit export`: every evaluation of a run, or its final non-dominated set.
