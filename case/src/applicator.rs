@@ -76,8 +76,8 @@ impl Design {
         let mut surface = TriSurface::default();
         // The tandem's rounded end is its tip.
         let r = self.tandem_radius;
-        add(&mut surface, capsule(base, tip - along * r, r, 16, 4, 2.0));
-        add(&mut surface, capsule(stem, base, self.stem_radius, 16, 3, 2.5));
+        surface.append(capsule(base, tip - along * r, r, 16, 4, 2.0));
+        surface.append(capsule(stem, base, self.stem_radius, 16, 3, 2.5));
         let radius = self.ovoid_diameter / 2.0;
         let mut ovoids = Vec::new();
         for side in [-1.0, 1.0] {
@@ -87,17 +87,11 @@ impl Design {
             let centre =
                 base + lateral * (side * (radius + self.stem_radius + 0.5)) - up * (radius + half + OVOID_DROP);
             let (top, bottom) = (centre + up * half, centre - up * half);
-            add(&mut surface, capsule(bottom, top, radius, 24, 6, 2.5));
+            surface.append(capsule(bottom, top, radius, 24, 6, 2.5));
             ovoids.push([top, bottom]);
         }
         Placed { surface, tandem_tip: tip, tandem_base: base, stem, ovoids }
     }
-}
-
-fn add(to: &mut TriSurface, part: TriSurface) {
-    let offset = to.vertices.len() as u32;
-    to.vertices.extend(part.vertices);
-    to.triangles.extend(part.triangles.iter().map(|t| t.map(|i| i + offset)));
 }
 
 /// A capsule around the segment `a`-`b`, outward-oriented: `around` segments per ring,

@@ -93,7 +93,9 @@ impl Evaluation {
         let dice = [target(labels[0])?, target(labels[1])?];
         let surface = |label: u16| -> Result<distance::Target, String> {
             let parts = extract(&map, &[label], &IsoOptions::default()).map_err(|e| e.to_string())?;
-            distance::Target::new(&join(parts))
+            let mut contour = TriSurface::default();
+            parts.into_iter().for_each(|p| contour.append(p));
+            distance::Target::new(&contour)
                 .ok_or_else(|| format!("the planning contour of label {label} gives no surface"))
         };
         let surfaces = [surface(labels[0])?, surface(labels[1])?];
@@ -184,17 +186,6 @@ pub fn masks(
         }
     }
     Ok(masks)
-}
-
-/// The components of a surface as one surface.
-fn join(parts: Vec<TriSurface>) -> TriSurface {
-    let mut all = TriSurface { vertices: Vec::new(), triangles: Vec::new() };
-    for p in parts {
-        let base = all.vertices.len() as u32;
-        all.vertices.extend(p.vertices);
-        all.triangles.extend(p.triangles.into_iter().map(|t| t.map(|v| v + base)));
-    }
-    all
 }
 
 #[cfg(test)]

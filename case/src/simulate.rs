@@ -61,8 +61,8 @@ impl Params {
     }
 
     /// The settings `brachyfit simulate` uses for what it is not told: no force and no
-    /// padding, moduli of soft tissue inside the study's box (0.1 N/mm^2 for the
-    /// vagina-uterus, 0.3 for the bladder, as the built-in phantoms use), and the bladder
+    /// padding, soft-tissue moduli near the built-in phantoms' hidden ones (0.06-0.08 and
+    /// 0.3-0.4 N/mm^2): 0.1 for the vagina-uterus, 0.3 for the bladder; and the bladder
     /// held at the volume it has in `scene` (cm^3).
     pub fn defaults(scene: &Scene) -> Params {
         let volume = scene.bodies.get(1).map_or(0.0, |b| b.mesh.lumen_volume() / 1e3);

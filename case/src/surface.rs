@@ -35,6 +35,13 @@ pub enum SurfaceError {
 }
 
 impl TriSurface {
+    /// Adds `part`'s vertices and triangles: several components as one surface.
+    pub fn append(&mut self, part: TriSurface) {
+        let offset = self.vertices.len() as u32;
+        self.vertices.extend(part.vertices);
+        self.triangles.extend(part.triangles.into_iter().map(|t| t.map(|i| i + offset)));
+    }
+
     /// `check`, and the normals point outward (a positive enclosed volume).
     pub fn check_outward(&self) -> Result<(), SurfaceError> {
         self.check()?;

@@ -104,25 +104,15 @@ impl Stats {
     }
 }
 
+/// How a solve ended; `Budget`: the solve's iteration budget (`NewtonOptions::budget`) is spent.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum End {
-    Converged {
-        residual: f64,
-    },
-    MaxIterations {
-        residual: f64,
-    },
-    Stalled {
-        residual: f64,
-    },
+    Converged { residual: f64 },
+    MaxIterations { residual: f64 },
+    Stalled { residual: f64 },
     NonFinite,
-    Deadline {
-        residual: f64,
-    },
-    /// The solve's iteration budget is spent.
-    Budget {
-        residual: f64,
-    },
+    Deadline { residual: f64 },
+    Budget { residual: f64 },
 }
 
 impl End {

@@ -10,7 +10,8 @@ use brachyfit_case::simulate::Params;
 pub struct Placement(Evaluation);
 
 impl Placement {
-    /// Prepares the targets once (Dice tables, contour surfaces): a second or so.
+    /// Prepares the targets once (Dice tables, contour surfaces): half a second on the
+    /// phantoms.
     pub fn new(bundle: Bundle, limits: Limits) -> Result<Placement, String> {
         Ok(Placement(Evaluation::new(bundle, limits)?))
     }
