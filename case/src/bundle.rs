@@ -35,6 +35,54 @@ pub struct Bundle {
     pub padding: Vec<Vector3<f64>>,
     pub targets: Targets,
     pub report: Report,
+    /// Where the organs came from, for mapping a simulated state back to the diagnostic
+    /// scan (the report's deformation field); absent in bundles prepared before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnostic: Option<Diagnostic>,
+}
+
+/// The diagnostic scan's side of the scene: its label map, the rigid transform into the
+/// planning frame, and each organ's nodes as meshed there, before the move and the
+/// insertion (node `i` here is node `i` of the scene's body).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Diagnostic {
+    pub grid: Grid,
+    /// Run-length coded as `Targets::runs`.
+    pub runs: Vec<(u32, u16)>,
+    /// Diagnostic world to planning world, as the case's transform states it.
+    pub to_planning: nalgebra::Matrix4<f64>,
+    /// Per body (vagina-uterus, bladder), its nodes in the diagnostic frame.
+    pub nodes: Vec<Vec<Vector3<f64>>>,
+}
+
+impl Diagnostic {
+    pub fn labels(&self) -> Result<LabelMap, String> {
+        decode(&self.grid, &self.runs).map_err(|e| format!("the diagnostic labels {e}"))
+    }
+}
+
+/// A label map run-length coded over voxels in NIfTI order: (count, label).
+pub fn encode(map: &LabelMap) -> Vec<(u32, u16)> {
+    let mut runs: Vec<(u32, u16)> = Vec::new();
+    for &l in &map.labels {
+        match runs.last_mut() {
+            Some((n, last)) if *last == l && *n < u32::MAX => *n += 1,
+            _ => runs.push((1, l)),
+        }
+    }
+    runs
+}
+
+fn decode(grid: &Grid, runs: &[(u32, u16)]) -> Result<LabelMap, String> {
+    let mut labels = Vec::with_capacity(grid.len());
+    for &(n, l) in runs {
+        labels.extend(std::iter::repeat_n(l, n as usize));
+    }
+    if labels.len() != grid.len() {
+        return Err(format!("cover {} voxels of a {} voxel grid", labels.len(), grid.len()));
+    }
+    Ok(LabelMap { grid: grid.clone(), labels })
 }
 
 /// The planning contours the objectives score against.
@@ -50,25 +98,11 @@ pub struct Targets {
 
 impl Targets {
     pub fn new(map: &LabelMap, vagina_uterus: u16, bladder: u16) -> Targets {
-        let mut runs: Vec<(u32, u16)> = Vec::new();
-        for &l in &map.labels {
-            match runs.last_mut() {
-                Some((n, last)) if *last == l && *n < u32::MAX => *n += 1,
-                _ => runs.push((1, l)),
-            }
-        }
-        Targets { grid: map.grid.clone(), vagina_uterus, bladder, runs }
+        Targets { grid: map.grid.clone(), vagina_uterus, bladder, runs: encode(map) }
     }
 
     pub fn labels(&self) -> Result<LabelMap, String> {
-        let mut labels = Vec::with_capacity(self.grid.len());
-        for &(n, l) in &self.runs {
-            labels.extend(std::iter::repeat_n(l, n as usize));
-        }
-        if labels.len() != self.grid.len() {
-            return Err(format!("the target labels cover {} voxels of a {} voxel grid", labels.len(), self.grid.len()));
-        }
-        Ok(LabelMap { grid: self.grid.clone(), labels })
+        decode(&self.grid, &self.runs).map_err(|e| format!("the target labels {e}"))
     }
 }
 
@@ -145,6 +179,13 @@ impl Bundle {
             ));
         }
         bundle.targets.labels()?;
+        if let Some(d) = &bundle.diagnostic {
+            d.labels()?;
+            let counts: Vec<usize> = bundle.scene.bodies.iter().map(|b| b.mesh.nodes.len()).collect();
+            if d.nodes.iter().map(Vec::len).collect::<Vec<_>>() != counts {
+                return Err(format!("the diagnostic nodes do not match the scene's bodies ({counts:?} nodes)"));
+            }
+        }
         Ok((bundle, digest))
     }
 }
@@ -198,6 +239,7 @@ mod tests {
                 applicator_clearance: 0.7,
                 start_dice: [0.81, 0.72],
             },
+            diagnostic: None,
         };
         let dir = std::env::temp_dir().join(format!("brachyfit-bundle-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

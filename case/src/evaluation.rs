@@ -117,19 +117,7 @@ impl Evaluation {
         }
         let simulation_seconds = out.seconds;
         let scoring = Instant::now();
-        let mut dice = [0.0; 2];
-        let mut rms = [f64::INFINITY; 2];
-        for k in 0..2 {
-            let x = &out.positions[k];
-            if !x.iter().all(|v| v.iter().all(|c| c.is_finite())) {
-                continue;
-            }
-            let outer = outer_wall(&b.scene.bodies[k].mesh, x);
-            if let Ok(runs) = voxelize(&self.grid, &outer.vertices, &outer.triangles) {
-                dice[k] = self.dice[k].dice(&runs);
-            }
-            rms[k] = distance::rms(&outer, &self.surfaces[k], RMS_SAMPLES, RMS_SEED);
-        }
+        let (dice, rms) = self.score(&out.positions);
         Ok(Scored {
             params: *p,
             violation: violation(&out.status, out.stage),
@@ -143,6 +131,25 @@ impl Evaluation {
             scoring_seconds: scoring.elapsed().as_secs_f64(),
             positions: out.positions,
         })
+    }
+
+    /// Dice and RMS distance of both organs at `positions` (a state that is not finite
+    /// scores Dice 0 and an infinite distance).
+    pub fn score(&self, positions: &[Vec<nalgebra::Vector3<f64>>]) -> ([f64; 2], [f64; 2]) {
+        let mut dice = [0.0; 2];
+        let mut rms = [f64::INFINITY; 2];
+        for k in 0..2 {
+            let x = &positions[k];
+            if !x.iter().all(|v| v.iter().all(|c| c.is_finite())) {
+                continue;
+            }
+            let outer = outer_wall(&self.bundle.scene.bodies[k].mesh, x);
+            if let Ok(runs) = voxelize(&self.grid, &outer.vertices, &outer.triangles) {
+                dice[k] = self.dice[k].dice(&runs);
+            }
+            rms[k] = distance::rms(&outer, &self.surfaces[k], RMS_SAMPLES, RMS_SEED);
+        }
+        (dice, rms)
     }
 }
 
@@ -222,6 +229,7 @@ mod tests {
             padding: vec![Vector3::new(0.0, 0.0, -20.0); 4],
             targets: Targets::new(&map, 1, 2),
             scene,
+            diagnostic: None,
             report: Report {
                 vagina_uterus: quality.clone(),
                 bladder: quality,

@@ -12,6 +12,7 @@ pub mod decimate;
 pub mod definition;
 pub mod dice;
 pub mod distance;
+pub mod dvf;
 pub mod evaluation;
 pub mod file;
 pub mod gmsh;

@@ -165,6 +165,29 @@ pub fn write_labels(path: &Path, labels: &LabelMap, convention: Convention) -> R
     }
 }
 
+/// NIfTI's intent code for a vector per voxel.
+pub const INTENT_VECTOR: i16 = 1007;
+
+/// Writes a vector per voxel of `grid` (float32, dims `(nx, ny, nz, 1, 3)`, NIfTI's vector
+/// intent), its components as given: the caller states their frame in `description`.
+pub fn write_vectors(
+    path: &Path,
+    grid: &Grid,
+    vectors: &[Vector3<f64>],
+    convention: Convention,
+    description: &str,
+) -> Result<(), FileError> {
+    if vectors.len() != grid.len() {
+        return Err(error(path, format!("{} vectors for a {} voxel grid", vectors.len(), grid.len())));
+    }
+    let [nx, ny, nz] = grid.dims;
+    let mut header = header_for(grid, convention, description);
+    header.intent_code = INTENT_VECTOR;
+    let data =
+        ndarray::Array5::from_shape_fn((nx, ny, nz, 1, 3), |(i, j, k, _, c)| vectors[grid.index(i, j, k)][c] as f32);
+    atomically(path, |tmp| WriterOptions::new(tmp).reference_header(&header).write_nifti(&data))
+}
+
 fn atomically(path: &Path, write: impl FnOnce(&Path) -> ::nifti::Result<()>) -> Result<(), FileError> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
     if !name.ends_with(".nii") && !name.ends_with(".nii.gz") {

@@ -3,7 +3,7 @@
 //! by the applicator's insertion, and bundled with the planning contours they are scored
 //! against.
 
-use crate::bundle::{Bundle, FORMAT, Report, Targets};
+use crate::bundle::{Bundle, Diagnostic, FORMAT, Report, Targets, encode};
 use crate::definition::Case;
 use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, length, prefix};
@@ -325,6 +325,12 @@ pub fn prepare(case: &Case, o: &PrepareOptions) -> Result<(Bundle, Timings), Pre
             applicator_clearance: assembled.clearance,
             start_dice,
         },
+        diagnostic: Some(Diagnostic {
+            grid: case.diagnostic.grid.clone(),
+            runs: encode(&case.diagnostic),
+            to_planning: case.transform,
+            nodes: vec![organs.vagina_uterus.mesh.nodes.clone(), organs.bladder.mesh.nodes.clone()],
+        }),
     };
     let timings = Timings {
         meshing_seconds,

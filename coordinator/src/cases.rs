@@ -82,7 +82,7 @@ fn write_export(bundle: &Bundle, dir: &Path) -> Result<()> {
 
 /// Each organ's mesh at `positions` as `NAME-TAG.vtu`, both organs' masks on the planning
 /// grid as `TAG-masks.nii.gz`, and the targets as `targets.nii.gz`, into `dir`.
-fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag: &str) -> Result<()> {
+pub(crate) fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag: &str) -> Result<()> {
     let targets = bundle.targets.labels().map_err(anyhow::Error::msg)?;
     for (k, b) in bundle.scene.bodies.iter().enumerate() {
         brachyfit_case::vtu::write(&dir.join(format!("{}-{tag}.vtu", b.name)), &b.mesh, Some(&positions[k]))?;

@@ -521,7 +521,7 @@ impl Dispatcher {
 }
 
 /// The `q` quantile of sorted values, nearest rank (NaN when there are none).
-fn percentile(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }

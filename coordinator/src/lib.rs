@@ -8,5 +8,6 @@ pub mod commit;
 pub mod daemon;
 pub mod dispatch;
 pub mod optimizer;
+pub mod report;
 pub mod service;
 pub mod store;

@@ -128,6 +128,23 @@ enum Command {
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
         threads: u64,
     },
+    /// The report of a store's placement runs: per case, the fronts (PNG, SVG), five
+    /// solutions selected along them, orthogonal views of their contours, tables (CSV and
+    /// index.html) and their deformed meshes (VTU); with --solution, that solution's
+    /// displacement field (NIfTI, ITK convention) and the diagnostic labels warped by it.
+    Report {
+        #[arg(long)]
+        db: PathBuf,
+        /// The report's folder (must not exist).
+        #[arg(long)]
+        out: PathBuf,
+        /// A solution's id as the report's tables write it (RUN-GENERATION-INDEX).
+        #[arg(long)]
+        solution: Option<String>,
+        /// Threads for simulating the selected solutions again (any number gives the same bits).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+        threads: Option<u64>,
+    },
     /// Write a run's evaluations or final front as CSV.
     Export {
         #[arg(long)]
@@ -569,6 +586,19 @@ fn run(cli: Cli) -> Result<()> {
                 threads: threads as usize,
             };
             cases::simulate(&scene, &settings, &out, limits)
+        }
+        Command::Report { db, out, solution, threads } => {
+            logging("warn");
+            let solution =
+                solution.map(|s| s.parse()).transpose().map_err(|e: String| anyhow::anyhow!("--solution: {e}"))?;
+            let threads =
+                threads.map_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()), |t| t as usize);
+            runtime()?.block_on(brachyfit_coordinator::report::report(brachyfit_coordinator::report::ReportOptions {
+                db,
+                out,
+                solution,
+                threads,
+            }))
         }
         Command::Export { db, run, what, out } => runtime()?.block_on(daemon::export(&db, run, &what, &out)),
         Command::Bench(Bench::Optimizer { problem, dims, budget, seeds, front_out, population, clusters, threads }) => {

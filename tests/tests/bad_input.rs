@@ -35,6 +35,8 @@ fn bad_values_create_no_database() {
     fails_with(&["simulate", "--scene", missing, "--out", out], "missing.scene");
     fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x"], "NAME=VALUE");
     fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x=inf"], "finite number");
+    fails_with(&["report", "--db", db, "--out", out], "does not exist");
+    fails_with(&["report", "--db", db, "--out", out, "--solution", "1-2"], "RUN-GENERATION-INDEX");
     assert!(!std::path::Path::new(out).exists(), "no output folder was created");
     assert!(!std::path::Path::new(db).exists(), "no database was created");
     assert!(!std::path::Path::new("x.csv").exists());
@@ -84,4 +86,10 @@ fn bad_requests_leave_the_database_as_it_was() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no run 7"));
     assert!(!scratch.path("f.csv").exists());
+    // A report is of placements; a benchmark study's store has none to show.
+    let report = scratch.path("report");
+    let out = run("brachyfit", &["report", "--db", d.db.to_str().unwrap(), "--out", report.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no applicator-placement runs"));
+    assert!(!report.exists());
 }

@@ -29,6 +29,86 @@ fn vtu_points(path: &std::path::Path) -> usize {
     declared
 }
 
+/// A PNG that decodes at the size it was drawn, and its SVG twin, whole.
+fn picture(stem: &std::path::Path, size: (u32, u32)) {
+    let png = stem.with_extension("png");
+    let decoder = png::Decoder::new(std::fs::File::open(&png).unwrap());
+    let mut reader = decoder.read_info().unwrap_or_else(|e| panic!("{}: {e}", png.display()));
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap_or_else(|e| panic!("{}: {e}", png.display()));
+    assert_eq!((info.width, info.height), size, "{}", png.display());
+    assert!(buf.iter().any(|&b| b != 255), "{} is blank", png.display());
+    let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
+    assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"), "{}", stem.display());
+}
+
+/// `brachyfit report` on the run's store, with one stored evaluation's deformation field:
+/// every file it promises exists and parses, and the solutions it simulated again came
+/// back to their stored bits.
+fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: &Value) {
+    let out = scratch.path("report");
+    let c: Vec<&str> = rows[0].split(',').collect();
+    let chosen = format!("1-{}-{}", c[1], c[2]);
+    let args = ["report", "--db", db.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    let bad = run("brachyfit", &[&args[..], &["--solution", "1-99-0"]].concat());
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("no evaluation 1-99-0"));
+    assert!(!out.exists());
+    let made = last_json(&run("brachyfit", &[&args[..], &["--solution", &chosen]].concat()));
+    eprintln!("{made}");
+    let again = run("brachyfit", &args);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("already exists"));
+
+    let case = out.join("case");
+    picture(&case.join("front"), (900, 900));
+    picture(&case.join("views"), (1500, 620));
+    let page = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(page.contains("same bits") && !page.contains("different bits"), "{page}");
+    let table = std::fs::read_to_string(case.join("solutions.csv")).unwrap();
+    let mut lines = table.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[4], "force_x (N)");
+    let listed: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(!listed.is_empty());
+    for row in &listed {
+        assert_eq!(row.len(), header.len(), "{row:?}");
+        assert_eq!(row.last(), Some(&"true"), "simulated again to the same bits: {row:?}");
+        for organ in ["vagina-uterus", "bladder"] {
+            let mesh = case.join("meshes").join(format!("{}-{organ}.vtu", row[0]));
+            let nodes = report[organ.replace('-', "_")]["nodes"].as_u64().unwrap();
+            assert_eq!(vtu_points(&mesh) as u64, nodes, "{}", mesh.display());
+        }
+    }
+
+    // The deformation field: a float32 vector per planning voxel, NIfTI's vector intent,
+    // finite everywhere; the diagnostic labels warped by it land on the simulated organs.
+    let field = out.join(format!("solution-{chosen}"));
+    let object = nifti::ReaderOptions::new().read_file(field.join("displacement.nii.gz")).unwrap();
+    use nifti::NiftiObject;
+    let h = object.header();
+    let planning =
+        brachyfit_case::nifti::read_labels(&field.join("targets.nii.gz"), brachyfit_case::grid::Convention::Ras)
+            .unwrap();
+    let [nx, ny, nz] = planning.grid.dims;
+    assert_eq!(h.dim[..6], [5, nx as u16, ny as u16, nz as u16, 1, 3]);
+    assert_eq!((h.intent_code, h.datatype), (1007, 16));
+    let data = nifti::IntoNdArray::into_ndarray::<f32>(object.into_volume()).unwrap();
+    assert!(data.iter().all(|v| v.is_finite()) && data.iter().any(|v| *v != 0.0));
+    let warped = brachyfit_case::nifti::read_labels(
+        &field.join("warped-diagnostic.nii.gz"),
+        brachyfit_case::grid::Convention::Ras,
+    )
+    .unwrap();
+    assert_eq!(warped.grid.dims, planning.grid.dims);
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(field.join("deformation.json")).unwrap()).unwrap();
+    for d in summary["warped_dice"].as_array().unwrap() {
+        assert!(d.as_f64().unwrap() > 0.8, "the warped labels and the simulated organs: {summary}");
+    }
+    for organ in ["vagina-uterus", "bladder"] {
+        vtu_points(&field.join(format!("{organ}-simulated.vtu")));
+    }
+}
+
 #[test]
 fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     let scratch = Scratch::new("phantom-prepare");
@@ -140,6 +220,8 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
         );
         assert_eq!(c[6].parse::<f64>().unwrap().to_bits(), one["violation"].as_f64().unwrap().to_bits(), "{row}");
     }
+
+    check_report(&scratch, &db, &rows, report);
 
     // A study submitted to a daemon brings its scene bundle along (checked whole there); a
     // second study of the same scene finds it stored.

@@ -1,0 +1,159 @@
+//! The study's Figure 4 for one case: the approximation fronts (Dice of the vagina-uterus
+//! against Dice of the bladder), the pre-optimisation point, the selected solutions in the
+//! colours the views use, the best mean Dice ringed, and below it the independent RMS
+//! distance of the aggregated front's solutions.
+
+use super::figure::{FAMILY, colour, error};
+use super::front::{Fronts, Solution};
+use anyhow::Result;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+pub const SIZE: (u32, u32) = (900, 900);
+
+pub struct FrontChart<'a> {
+    pub case: &'a str,
+    pub solutions: &'a [Solution],
+    pub fronts: &'a Fronts,
+    /// Dice and RMS distance (mm) of the start state, before any optimisation.
+    pub start_dice: [f64; 2],
+    pub start_rms: [f64; 2],
+}
+
+/// A range around `values` padded by a tenth of its span (at least 0.02), within `[lo, hi]`.
+fn range(values: impl Iterator<Item = f64>, lo: f64, hi: f64) -> std::ops::Range<f64> {
+    let (mut a, mut b) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite()) {
+        a = a.min(v);
+        b = b.max(v);
+    }
+    if a > b {
+        return lo..hi;
+    }
+    let pad = (0.1 * (b - a)).max(0.02);
+    (a - pad).max(lo)..(b + pad).min(hi)
+}
+
+pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -> Result<()> {
+    root.fill(&WHITE).map_err(error)?;
+    let s = c.solutions;
+    let f = c.fronts;
+    let on_runs: Vec<usize> = f.runs.iter().flat_map(|(_, r)| r.iter().copied()).collect();
+    let shown = || on_runs.iter().map(|&i| s[i].dice);
+    let x = range(shown().map(|d| d[0]).chain([c.start_dice[0]]), 0.0, 1.0);
+    let y = range(shown().map(|d| d[1]).chain([c.start_dice[1]]), 0.0, 1.0);
+    let (top, bottom) = root.split_vertically(SIZE.1 * 2 / 3);
+    let title = if f.feasible {
+        format!("{}: approximation fronts of {} run(s)", c.case, f.runs.len())
+    } else {
+        format!("{}: no simulation succeeded yet; the least-violating shown", c.case)
+    };
+    let mut chart = ChartBuilder::on(&top)
+        .caption(title, (FAMILY, 22))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x.clone(), y)
+        .map_err(error)?;
+    chart
+        .configure_mesh()
+        .max_light_lines(1)
+        .x_desc("Dice vagina-uterus")
+        .y_desc("Dice bladder")
+        .label_style((FAMILY, 15))
+        .axis_desc_style((FAMILY, 17))
+        .draw()
+        .map_err(error)?;
+    let grey = RGBColor(170, 170, 170);
+    chart
+        .draw_series(on_runs.iter().map(|&i| Circle::new((s[i].dice[0], s[i].dice[1]), 3, grey.filled())))
+        .map_err(error)?
+        .label("each run's front")
+        .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
+    let line: Vec<(f64, f64)> = f.aggregated.iter().map(|&i| (s[i].dice[0], s[i].dice[1])).collect();
+    chart
+        .draw_series(LineSeries::new(line, BLACK.stroke_width(2)))
+        .map_err(error)?
+        .label("aggregated front")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
+    if let Some(b) = f.best_average {
+        let mean = 0.5 * (s[b].dice[0] + s[b].dice[1]);
+        chart
+            .draw_series([Circle::new((s[b].dice[0], s[b].dice[1]), 12, BLACK.stroke_width(2))])
+            .map_err(error)?
+            .label(format!("best mean Dice {mean:.3} ({})", s[b].id))
+            .legend(|(x, y)| Circle::new((x + 10, y), 7, BLACK.stroke_width(2)));
+    }
+    for (k, &i) in f.selected.iter().enumerate() {
+        let col = colour(k);
+        chart
+            .draw_series([Circle::new((s[i].dice[0], s[i].dice[1]), 7, col.filled())])
+            .map_err(error)?
+            .label(format!("{} ({:.3}, {:.3})", s[i].id, s[i].dice[0], s[i].dice[1]))
+            .legend(move |(x, y)| Circle::new((x + 10, y), 6, col.filled()));
+    }
+    let red = RGBColor(200, 0, 0);
+    chart
+        .draw_series([Cross::new((c.start_dice[0], c.start_dice[1]), 8, red.stroke_width(3))])
+        .map_err(error)?
+        .label(format!("pre-optimisation ({:.3}, {:.3})", c.start_dice[0], c.start_dice[1]))
+        .legend(move |(x, y)| Cross::new((x + 10, y), 6, red.stroke_width(3)));
+    chart
+        .configure_series_labels()
+        .label_font((FAMILY, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerLeft)
+        .draw()
+        .map_err(error)?;
+
+    // The RMS distances of the aggregated front's solutions, on the same Dice axis.
+    let rms: Vec<(f64, [Option<f64>; 2])> = f.aggregated.iter().map(|&i| (s[i].dice[0], s[i].rms)).collect();
+    let top_rms = rms
+        .iter()
+        .flat_map(|(_, r)| r.iter().flatten().copied())
+        .chain(c.start_rms)
+        .filter(|v| v.is_finite())
+        .fold(1.0f64, f64::max);
+    let mut lower = ChartBuilder::on(&bottom)
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, 0.0..top_rms * 1.15)
+        .map_err(error)?;
+    lower
+        .configure_mesh()
+        .max_light_lines(1)
+        .x_desc("Dice vagina-uterus of the front's solution")
+        .y_desc("RMS distance (mm)")
+        .label_style((FAMILY, 15))
+        .axis_desc_style((FAMILY, 17))
+        .draw()
+        .map_err(error)?;
+    let dark = RGBColor(60, 60, 60);
+    for (organ, name) in [(0, "vagina-uterus"), (1, "bladder")] {
+        let points = rms.iter().filter_map(|(d, r)| r[organ].map(|v| (*d, v)));
+        if organ == 0 {
+            lower
+                .draw_series(points.map(|p| Circle::new(p, 4, dark.filled())))
+                .map_err(error)?
+                .label(format!("{name} (start {:.1} mm)", c.start_rms[0]))
+                .legend(move |(x, y)| Circle::new((x + 10, y), 4, dark.filled()));
+        } else {
+            lower
+                .draw_series(points.map(|p| TriangleMarker::new(p, 5, grey.filled())))
+                .map_err(error)?
+                .label(format!("{name} (start {:.1} mm)", c.start_rms[1]))
+                .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 5, grey.filled()));
+        }
+    }
+    lower
+        .configure_series_labels()
+        .label_font((FAMILY, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(error)?;
+    Ok(())
+}

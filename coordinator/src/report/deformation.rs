@@ -1,0 +1,86 @@
+//! The chosen solution's ground-truth deformation as files a registration study reads: the
+//! displacement field on the planning grid (a NIfTI vector image in ITK's convention), the
+//! diagnostic label map warped by it, and the simulated state it came from.
+
+use anyhow::{Context, Result, anyhow};
+use brachyfit_case::bundle::Bundle;
+use brachyfit_case::dvf::{Mapped, SIGMA, field, warp};
+use brachyfit_case::grid::{Convention, LabelMap};
+use nalgebra::Vector3;
+use std::path::Path;
+
+/// What the folder's `deformation.json` says of the field.
+#[derive(serde::Serialize)]
+struct Summary<'a> {
+    convention: &'a str,
+    sigma_mm: f64,
+    /// Planning voxels the field interpolates from each organ's tetrahedra.
+    interpolated_voxels: [usize; 2],
+    /// Dice of each organ's label in the warped diagnostic map against its simulated mask
+    /// (the outer wall's region, as the objectives score): how far the diagnostic label map
+    /// and the organ's mesh agree, after the deformation.
+    warped_dice: [f64; 2],
+    max_displacement_mm: f64,
+}
+
+pub const CONVENTION: &str = "ITK displacement field: fixed image = planning scan, moving image = diagnostic scan; \
+     a planning point x corresponds to x + u(x) in the diagnostic scan; components in LPS millimetres \
+     (ITK's physical frame, whatever the case's convention), float32, NIfTI vector intent (1007), dims (nx, ny, nz, 1, 3)";
+
+pub fn write(dir: &Path, bundle: &Bundle, positions: &[Vec<Vector3<f64>>], targets: &LabelMap) -> Result<()> {
+    let diagnostic = bundle.diagnostic.as_ref().ok_or_else(|| {
+        anyhow!("scene {} was prepared before scenes kept the diagnostic frame; prepare its case again", bundle.case)
+    })?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let to_diagnostic = diagnostic
+        .to_planning
+        .try_inverse()
+        .ok_or_else(|| anyhow!("scene {}: its diagnostic-to-planning transform is singular", bundle.case))?;
+    let organs: Vec<Mapped> = bundle
+        .scene
+        .bodies
+        .iter()
+        .zip(positions)
+        .zip(&diagnostic.nodes)
+        .map(|((b, x), d)| Mapped { tets: &b.mesh.tets, deformed: x, diagnostic: d })
+        .collect();
+    let f = field(&targets.grid, &organs, &to_diagnostic, SIGMA);
+    // ITK's frame is LPS; a RAS case's vectors turn by the flip of x and y.
+    let flip =
+        if bundle.convention == Convention::Ras { Vector3::new(-1.0, -1.0, 1.0) } else { Vector3::new(1.0, 1.0, 1.0) };
+    let itk: Vec<Vector3<f64>> = f.displacement.iter().map(|u| u.component_mul(&flip)).collect();
+    brachyfit_case::nifti::write_vectors(
+        &dir.join("displacement.nii.gz"),
+        &targets.grid,
+        &itk,
+        bundle.convention,
+        "brachyfit ITK displacement (LPS mm), planning->diagnostic",
+    )?;
+    let warped = warp(&diagnostic.labels().map_err(anyhow::Error::msg)?, &f);
+    brachyfit_case::nifti::write_labels(&dir.join("warped-diagnostic.nii.gz"), &warped, bundle.convention)?;
+    crate::cases::write_state(bundle, positions, dir, "simulated")?;
+    let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
+    let simulated = brachyfit_case::evaluation::masks(&bundle.scene, positions, &targets.grid, labels)?;
+    let warped_dice: [f64; 2] = std::array::from_fn(|k| {
+        let l = labels[k];
+        let both = simulated.labels.iter().zip(&warped.labels).filter(|(a, b)| **a == l && **b == l).count();
+        let total = simulated.count(l) + warped.count(l);
+        if total == 0 { 0.0 } else { 2.0 * both as f64 / total as f64 }
+    });
+    let summary = Summary {
+        convention: CONVENTION,
+        sigma_mm: SIGMA,
+        interpolated_voxels: std::array::from_fn(|k| f.source.iter().filter(|&&s| s == k as u8 + 1).count()),
+        warped_dice,
+        max_displacement_mm: f.displacement.iter().map(|u| u.norm()).fold(0.0, f64::max),
+    };
+    let text = serde_json::to_string_pretty(&summary)?;
+    std::fs::write(dir.join("deformation.json"), text).with_context(|| format!("writing {}", dir.display()))?;
+    eprintln!(
+        "deformation field written to {}: warped diagnostic labels against the simulated organs, Dice {:.3} / {:.3}",
+        dir.display(),
+        warped_dice[0],
+        warped_dice[1]
+    );
+    Ok(())
+}

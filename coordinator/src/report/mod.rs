@@ -1,0 +1,274 @@
+//! `brachyfit report`: what a study found, read from its store, as the study reported it.
+//! Per case (scene), the approximation fronts of all its runs, five solutions spread along
+//! the aggregated front, orthogonal views of their contours, tables of their parameters and
+//! scores, and their deformed meshes; for one chosen solution, the dense deformation field
+//! that validates a registration.
+//!
+//! The store holds parameters and scores, not meshes: the selected solutions are simulated
+//! again from their parameters (bit-identical by contract, and checked: a solution whose
+//! objectives do not come back to the same bits is marked so in the tables).
+
+mod chart;
+mod deformation;
+pub mod figure;
+pub mod front;
+mod page;
+mod views;
+
+use crate::store::Store;
+use anyhow::{Context, Result, bail};
+use brachyfit_case::bundle::Bundle;
+use brachyfit_case::evaluation::{Evaluation, Limits, Scored, masks};
+use brachyfit_case::simulate::Params;
+use brachyfit_common::problem::ProblemSpec;
+use figure::{colour, render};
+use front::{Fronts, Id, Solution};
+use nalgebra::Vector3;
+use plotters::prelude::IntoDrawingArea;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+pub struct ReportOptions {
+    pub db: PathBuf,
+    pub out: PathBuf,
+    pub solution: Option<Id>,
+    /// Threads for the re-simulations (any number gives the same bits).
+    pub threads: usize,
+}
+
+/// One case's runs, as read from the store.
+pub struct Case {
+    pub name: String,
+    pub scene: String,
+    pub iterations: usize,
+    pub timeout_seconds: f64,
+    pub bundle: Vec<u8>,
+    pub runs: Vec<i64>,
+    pub budget: u64,
+    pub solutions: Vec<Solution>,
+    /// Evaluations without a result (the worker reported an error).
+    pub failed: usize,
+    /// Every evaluation's wall time (s), sorted.
+    pub seconds: Vec<f64>,
+}
+
+/// A selected solution simulated again.
+pub struct Resimulated {
+    pub id: Id,
+    pub scored: Option<Scored>,
+    /// Whether the objectives and the violation came back to the stored bits.
+    pub reproduced: bool,
+    pub error: Option<String>,
+}
+
+pub async fn report(o: ReportOptions) -> Result<()> {
+    if o.out.exists() {
+        bail!("{}: already exists; choose a new folder for the report", o.out.display());
+    }
+    let store = Store::open(&o.db, false).await?;
+    let cases = read(&store, &o.db).await?;
+    if let Some(id) = o.solution {
+        if !cases.iter().any(|c| c.solutions.iter().any(|s| s.id == id)) {
+            bail!(
+                "--solution {id}: {} has no evaluation {id} with a result (run {}, generation {}, index {})",
+                o.db.display(),
+                id.run,
+                id.generation,
+                id.index
+            );
+        }
+    }
+    let started = std::time::Instant::now();
+    let out = o.out.clone();
+    let written = tokio::task::spawn_blocking(move || {
+        let mut names = Vec::new();
+        brachyfit_case::file::write_folder_atomically(&out, |dir: &Path| -> Result<()> {
+            names = write(dir, &cases, o.solution, o.threads)?;
+            Ok(())
+        })
+        .map(|()| names)
+    })
+    .await
+    .context("the report's task")??;
+    println!("report written to {} in {:.1} s", o.out.display(), started.elapsed().as_secs_f64());
+    println!(
+        "{}",
+        serde_json::json!({ "report": o.out, "cases": written, "seconds": started.elapsed().as_secs_f64() })
+    );
+    Ok(())
+}
+
+/// The placement runs of the store, grouped by scene.
+async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
+    let mut cases: BTreeMap<String, Case> = BTreeMap::new();
+    for row in store.runs().await? {
+        let definition =
+            store.problem(&row.problem).await?.with_context(|| format!("run {}'s problem is missing", row.id))?;
+        let spec = ProblemSpec::from_json(&definition).with_context(|| format!("run {}'s problem", row.id))?;
+        let ProblemSpec::Placement { scene, case, iterations, timeout_seconds } = spec else { continue };
+        if !cases.contains_key(&scene) {
+            let bundle =
+                store.scene(&scene).await?.with_context(|| format!("run {}'s scene {scene} is not stored", row.id))?;
+            let c = Case {
+                name: case,
+                scene: scene.clone(),
+                iterations,
+                timeout_seconds,
+                bundle,
+                runs: vec![],
+                budget: row.budget,
+                solutions: vec![],
+                failed: 0,
+                seconds: vec![],
+            };
+            cases.insert(scene.clone(), c);
+        }
+        let c = cases.get_mut(&scene).expect("inserted above");
+        c.runs.push(row.id);
+        for e in store.evaluations(row.id, None).await? {
+            c.seconds.push(e.seconds);
+            let (Some(objectives), Some(violation)) = (&e.objectives, e.violation) else {
+                c.failed += 1;
+                continue;
+            };
+            let &[f1, f2] = &objectives[..] else {
+                bail!("run {}: an evaluation has {} objectives where a placement has 2", row.id, objectives.len());
+            };
+            let details: serde_json::Value =
+                e.details.as_deref().and_then(|d| serde_json::from_str(d).ok()).unwrap_or_default();
+            let rms = |k: usize| details["rms"][k].as_f64().filter(|v| v.is_finite());
+            c.solutions.push(Solution {
+                id: Id { run: e.run_id, generation: e.generation, index: e.index },
+                params: e.params.clone(),
+                objectives: [f1, f2],
+                dice: [1.0 - f1, 1.0 - f2],
+                rms: [rms(0), rms(1)],
+                violation,
+                status: details["status"].as_str().unwrap_or("unknown").to_string(),
+                seconds: e.seconds,
+            });
+        }
+    }
+    for c in cases.values_mut() {
+        c.seconds.sort_by(f64::total_cmp);
+    }
+    if cases.is_empty() {
+        bail!(
+            "{} holds no applicator-placement runs; a report is of placements (a benchmark run's results export with `brachyfit export`)",
+            db.display()
+        );
+    }
+    Ok(cases.into_values().collect())
+}
+
+/// A folder name for each case: its name, made unique by its scene's digest if two differ.
+fn folders(cases: &[Case]) -> Vec<String> {
+    let clean = |s: &str| -> String {
+        s.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect()
+    };
+    cases
+        .iter()
+        .map(|c| {
+            let shared = cases.iter().filter(|d| d.name == c.name).count() > 1;
+            if shared { format!("{}-{}", clean(&c.name), &c.scene[..8]) } else { clean(&c.name) }
+        })
+        .collect()
+}
+
+/// One case written, for the page.
+pub struct Written {
+    pub folder: String,
+    pub fronts: Fronts,
+    pub start_dice: [f64; 2],
+    pub start_rms: [f64; 2],
+    pub resimulated: Vec<Resimulated>,
+}
+
+fn write(dir: &Path, cases: &[Case], chosen: Option<Id>, threads: usize) -> Result<Vec<String>> {
+    let names = folders(cases);
+    let mut written = Vec::new();
+    for (case, folder) in cases.iter().zip(&names) {
+        let out = dir.join(folder);
+        std::fs::create_dir_all(out.join("meshes")).with_context(|| format!("creating {}", out.display()))?;
+        let (bundle, _) = Bundle::from_file_bytes(&case.bundle, Some(&case.scene))
+            .map_err(|e| anyhow::anyhow!("case {}'s stored scene: {e}", case.name))?;
+        let limits = Limits {
+            iterations: case.iterations,
+            wall_clock: Duration::from_secs_f64(case.timeout_seconds),
+            threads: threads.max(1),
+        };
+        let evaluation = Evaluation::new(bundle, limits).map_err(|e| anyhow::anyhow!("case {}: {e}", case.name))?;
+        let b = &evaluation.bundle;
+        let start: Vec<Vec<Vector3<f64>>> = b.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
+        let (start_dice, start_rms) = evaluation.score(&start);
+        let fronts = front::fronts(&case.solutions);
+        let mut wanted: Vec<usize> = fronts.selected.clone();
+        let chosen_here = chosen.and_then(|id| case.solutions.iter().position(|s| s.id == id));
+        for i in fronts.best_average.into_iter().chain(chosen_here) {
+            if !wanted.contains(&i) {
+                wanted.push(i);
+            }
+        }
+        let mut resimulated = Vec::new();
+        for &i in &wanted {
+            let s = &case.solutions[i];
+            eprintln!("{}: simulating solution {} again", case.name, s.id);
+            resimulated.push(resimulate(&evaluation, s));
+        }
+        for r in &resimulated {
+            if let Some(scored) = &r.scored {
+                for (k, body) in b.scene.bodies.iter().enumerate() {
+                    let path = out.join("meshes").join(format!("{}-{}.vtu", r.id, body.name));
+                    brachyfit_case::vtu::write(&path, &body.mesh, Some(&scored.positions[k]))?;
+                }
+            }
+        }
+        let chart_data =
+            chart::FrontChart { case: &case.name, solutions: &case.solutions, fronts: &fronts, start_dice, start_rms };
+        render!(&out.join("front"), chart::SIZE, |root: &_| chart::draw(root, &chart_data))?;
+        let targets = b.targets.labels().map_err(anyhow::Error::msg)?;
+        let labels = [b.targets.vagina_uterus, b.targets.bladder];
+        let mut shown = Vec::new();
+        for (k, &i) in fronts.selected.iter().enumerate() {
+            let Some(scored) =
+                resimulated.iter().find(|r| r.id == case.solutions[i].id).and_then(|r| r.scored.as_ref())
+            else {
+                continue;
+            };
+            let m = masks(&b.scene, &scored.positions, &targets.grid, labels)?;
+            shown.push((case.solutions[i].id.to_string(), colour(k), m));
+        }
+        let v =
+            views::Views { case: &case.name, convention: b.convention, targets: &targets, labels, solutions: shown };
+        render!(&out.join("views"), views::SIZE, |root: &_| views::draw(root, &v))?;
+        page::tables(&out, case, &fronts, &resimulated)?;
+        if let Some(i) = chosen_here {
+            let id = case.solutions[i].id;
+            let r = resimulated.iter().find(|r| r.id == id).expect("the chosen solution was simulated");
+            let Some(scored) = &r.scored else {
+                bail!("--solution {id}: its simulation failed again: {}", r.error.as_deref().unwrap_or("no result"));
+            };
+            deformation::write(&dir.join(format!("solution-{id}")), b, &scored.positions, &targets)?;
+        }
+        written.push(Written { folder: folder.clone(), fronts, start_dice, start_rms, resimulated });
+    }
+    page::index(dir, cases, &written, chosen)?;
+    Ok(names)
+}
+
+fn resimulate(evaluation: &Evaluation, s: &Solution) -> Resimulated {
+    let result = Params::from_vector(&s.params).and_then(|p| evaluation.evaluate(&p));
+    match result {
+        Ok(scored) => {
+            let bits = |x: [f64; 2]| x.map(f64::to_bits);
+            let reproduced =
+                bits(scored.objectives()) == bits(s.objectives) && scored.violation.to_bits() == s.violation.to_bits();
+            if !reproduced {
+                eprintln!("warning: solution {} did not reproduce its stored objectives bit for bit", s.id);
+            }
+            Resimulated { id: s.id, scored: Some(scored), reproduced, error: None }
+        }
+        Err(e) => Resimulated { id: s.id, scored: None, reproduced: false, error: Some(e) },
+    }
+}

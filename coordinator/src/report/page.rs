@@ -1,0 +1,200 @@
+//! The report's tables and its page: per case, the selected solutions' parameters (with
+//! units) and scores as CSV, the aggregated front as CSV, and one HTML page that shows the
+//! pictures and the tables together, readable without any tool but a browser.
+
+use super::figure::colour;
+use super::front::{Fronts, Id, Solution};
+use super::{Case, Resimulated, Written};
+use crate::dispatch::percentile;
+use anyhow::{Context, Result};
+use brachyfit_common::placement;
+use std::fmt::Write as _;
+use std::path::Path;
+
+fn write_file(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn number(x: Option<f64>, digits: usize) -> String {
+    x.filter(|v| v.is_finite()).map_or_else(String::new, |v| format!("{v:.digits$}"))
+}
+
+fn header() -> String {
+    let mut h = String::from("id,run,generation,index");
+    for k in 0..placement::NAMES.len() {
+        let _ = write!(h, ",{}", placement::label(k));
+    }
+    h.push_str(",dice_vagina_uterus,dice_bladder,rms_vagina_uterus (mm),rms_bladder (mm),violation,status,seconds");
+    h
+}
+
+fn row(s: &Solution) -> String {
+    let mut r = format!("{},{},{},{}", s.id, s.id.run, s.id.generation, s.id.index);
+    for x in &s.params {
+        let _ = write!(r, ",{x}");
+    }
+    let _ = write!(
+        r,
+        ",{},{},{},{},{},{},{}",
+        s.dice[0],
+        s.dice[1],
+        number(s.rms[0], 3),
+        number(s.rms[1], 3),
+        s.violation,
+        s.status,
+        s.seconds
+    );
+    r
+}
+
+/// `solutions.csv` (the selected and the best mean Dice) and `front.csv` (the aggregated
+/// front) in the case's folder.
+pub fn tables(dir: &Path, case: &Case, fronts: &Fronts, resimulated: &[Resimulated]) -> Result<()> {
+    let mut text = format!("{},selected,colour,best_mean,reproduced\n", header());
+    for i in listed(fronts) {
+        let s = &case.solutions[i];
+        let k = fronts.selected.iter().position(|&j| j == i);
+        let reproduced = resimulated.iter().find(|r| r.id == s.id).is_some_and(|r| r.reproduced);
+        let _ = writeln!(
+            text,
+            "{},{},{},{},{}",
+            row(s),
+            k.map_or(String::new(), |k| (k + 1).to_string()),
+            k.map_or(String::new(), hex),
+            fronts.best_average == Some(i),
+            reproduced
+        );
+    }
+    write_file(&dir.join("solutions.csv"), &text)?;
+    let mut text = format!("{}\n", header());
+    for &i in &fronts.aggregated {
+        let _ = writeln!(text, "{}", row(&case.solutions[i]));
+    }
+    write_file(&dir.join("front.csv"), &text)
+}
+
+/// The selected solutions, then the best mean Dice if it is not one of them.
+fn listed(fronts: &Fronts) -> Vec<usize> {
+    let mut l = fronts.selected.clone();
+    l.extend(fronts.best_average.filter(|b| !l.contains(b)));
+    l
+}
+
+fn hex(k: usize) -> String {
+    let c = colour(k);
+    format!("#{:02x}{:02x}{:02x}", c.0, c.1, c.2)
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+/// `index.html`: every case's summary, pictures and tables.
+pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>) -> Result<()> {
+    let mut h = String::from(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>brachyfit report</title><style>\
+         body{font-family:sans-serif;margin:2em;max-width:1600px}table{border-collapse:collapse;margin:1em 0}\
+         td,th{border:1px solid #bbb;padding:3px 7px;text-align:right}th{background:#eee}\
+         td.l,th.l{text-align:left}img{max-width:100%;border:1px solid #ddd}.swatch{display:inline-block;width:1em;height:1em;vertical-align:middle}\
+         </style></head><body><h1>brachyfit report</h1>\n",
+    );
+    for (c, w) in cases.iter().zip(written) {
+        let f = &w.fronts;
+        let s = &c.seconds;
+        let ok = c.solutions.iter().filter(|s| s.violation == 0.0).count();
+        let _ = write!(
+            h,
+            "<h2>{name}</h2><p>scene <code>{scene}</code>; {runs} run(s) of budget {budget}; {n} evaluations: \
+             {ok} succeeded, {infeasible} failed with a graded violation, {failed} without a result. \
+             Seconds per evaluation: median {med:.1} (10th-90th percentile {p10:.1}-{p90:.1}); \
+             Newton iterations per evaluation at most {iters}.</p>\
+             <p>Pre-optimisation: Dice vagina-uterus {d0:.3}, bladder {d1:.3}; RMS {r0:.2} mm, {r1:.2} mm.</p>",
+            name = escape(&c.name),
+            scene = c.scene,
+            runs = c.runs.len(),
+            budget = c.budget,
+            n = s.len(),
+            infeasible = c.solutions.len() - ok,
+            failed = c.failed,
+            med = percentile(s, 0.5),
+            p10 = percentile(s, 0.1),
+            p90 = percentile(s, 0.9),
+            iters = c.iterations,
+            d0 = w.start_dice[0],
+            d1 = w.start_dice[1],
+            r0 = w.start_rms[0],
+            r1 = w.start_rms[1],
+        );
+        if !f.feasible {
+            h.push_str(
+                "<p><b>No simulation succeeded yet:</b> the fronts below are of the least-violating evaluations.</p>",
+            );
+        }
+        let folder = &w.folder;
+        let _ = write!(
+            h,
+            "<p><a href=\"{folder}/front.svg\"><img src=\"{folder}/front.png\" width=\"600\"></a></p>\
+             <p><a href=\"{folder}/views.svg\"><img src=\"{folder}/views.png\"></a></p>\
+             <table><tr><th></th><th class=\"l\">solution</th>"
+        );
+        for k in 0..placement::NAMES.len() {
+            let _ = write!(h, "<th>{}</th>", escape(&placement::label(k)));
+        }
+        h.push_str("<th>Dice vagina-uterus</th><th>Dice bladder</th><th>RMS vagina-uterus (mm)</th><th>RMS bladder (mm)</th><th class=\"l\">status</th><th>s</th><th class=\"l\">simulated again</th></tr>\n");
+        for i in listed(f) {
+            let sol = &c.solutions[i];
+            let swatch =
+                f.selected.iter().position(|&j| j == i).map_or(String::new(), |k| {
+                    format!("<span class=\"swatch\" style=\"background:{}\"></span>", hex(k))
+                });
+            let best = if f.best_average == Some(i) { " (best mean Dice)" } else { "" };
+            let _ = write!(h, "<tr><td>{swatch}</td><td class=\"l\">{}{best}</td>", sol.id);
+            for x in &sol.params {
+                let _ = write!(h, "<td>{}</td>", significant(*x));
+            }
+            let again = match w.resimulated.iter().find(|r| r.id == sol.id) {
+                Some(r) if r.reproduced => "same bits".to_string(),
+                Some(r) if r.scored.is_some() => "<b>different bits</b>".to_string(),
+                Some(r) => format!("failed: {}", escape(r.error.as_deref().unwrap_or(""))),
+                None => String::new(),
+            };
+            let _ = writeln!(
+                h,
+                "<td>{:.4}</td><td>{:.4}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td><td>{:.1}</td><td class=\"l\">{again}</td></tr>",
+                sol.dice[0],
+                sol.dice[1],
+                number(sol.rms[0], 2),
+                number(sol.rms[1], 2),
+                escape(&sol.status),
+                sol.seconds
+            );
+        }
+        let _ = write!(
+            h,
+            "</table><p>Tables: <a href=\"{folder}/solutions.csv\">solutions.csv</a> (these), \
+             <a href=\"{folder}/front.csv\">front.csv</a> (the aggregated front, {} solutions); \
+             deformed meshes in <code>{folder}/meshes/</code> (VTU).</p>\n",
+            f.aggregated.len()
+        );
+    }
+    if let Some(id) = chosen {
+        let _ = write!(
+            h,
+            "<h2>Deformation of solution {id}</h2><p>In <code>solution-{id}/</code>: <code>displacement.nii.gz</code> \
+             ({}), <code>warped-diagnostic.nii.gz</code> (the diagnostic label map resampled through it), the \
+             simulated meshes and masks, and <code>deformation.json</code>.</p>\n",
+            escape(super::deformation::CONVENTION)
+        );
+    }
+    h.push_str("</body></html>\n");
+    write_file(&dir.join("index.html"), &h)
+}
+
+/// Four significant digits, without an exponent for the study's magnitudes.
+fn significant(x: f64) -> String {
+    if x == 0.0 {
+        return "0".into();
+    }
+    let digits = (3 - x.abs().log10().floor() as i32).clamp(0, 6) as usize;
+    format!("{x:.digits$}")
+}
