@@ -51,6 +51,10 @@ pub fn field(grid: &Grid, organs: &[Mapped], to_diagnostic: &Matrix4<f64>, sigma
     for (k, organ) in organs.iter().enumerate() {
         for t in organ.tets {
             let c = t.map(|i| organ.deformed[i as usize]);
+            // A diverged state's nodes may not be finite; its tetrahedra cover nothing.
+            if !c.iter().all(|x| x.iter().all(|v| v.is_finite())) {
+                continue;
+            }
             let Some(inverse) = Matrix3::from_columns(&[c[1] - c[0], c[2] - c[0], c[3] - c[0]]).try_inverse() else {
                 continue;
             };

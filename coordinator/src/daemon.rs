@@ -187,11 +187,31 @@ pub struct RunOptions {
 
 /// `brachyfit run`: a coordinator on a loopback port and `workers` worker processes that go
 /// through the same lease protocol; the same command again resumes from the database.
+/// A finished placement run also writes its report, beside the database as `STEM-report`.
 pub async fn run(opts: RunOptions) -> Result<()> {
-    if let Some(report) = run_local(&opts, true).await? {
+    if let Some(done) = run_local(&opts, true).await? {
+        let mut written = None;
+        if opts.problem.scene.is_some() {
+            let stem = opts.db.file_stem().map_or_else(|| "brachyfit".into(), |s| s.to_string_lossy().into_owned());
+            let out = opts.db.with_file_name(format!("{stem}-report"));
+            if out.exists() {
+                eprintln!(
+                    "{} exists, so the report was not written again: `brachyfit report --db {} --out DIR` writes it anew",
+                    out.display(),
+                    opts.db.display()
+                );
+            } else {
+                eprintln!("writing the report to {}", out.display());
+                let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+                let o = crate::report::ReportOptions { db: opts.db.clone(), out: out.clone(), solution: None, threads };
+                crate::report::write_report(&o).await?;
+                eprintln!("report written: open {}", out.join("index.html").display());
+                written = Some(out);
+            }
+        }
         println!(
             "{}",
-            serde_json::json!({ "run": report.run_id, "evaluations": report.evaluations, "archive": report.archive_size, "seconds": report.seconds })
+            serde_json::json!({ "run": done.run_id, "evaluations": done.evaluations, "archive": done.archive_size, "seconds": done.seconds, "report": written })
         );
     }
     Ok(())

@@ -62,7 +62,18 @@ pub struct Resimulated {
     pub error: Option<String>,
 }
 
+/// `brachyfit report`: writes the report and prints where, with one JSON line.
 pub async fn report(o: ReportOptions) -> Result<()> {
+    let started = std::time::Instant::now();
+    let cases = write_report(&o).await?;
+    let seconds = started.elapsed().as_secs_f64();
+    println!("report written to {} in {seconds:.1} s", o.out.display());
+    println!("{}", serde_json::json!({ "report": o.out, "cases": cases, "seconds": seconds }));
+    Ok(())
+}
+
+/// Writes the report of `o.db` into `o.out`, created whole; returns the cases' folders.
+pub async fn write_report(o: &ReportOptions) -> Result<Vec<String>> {
     if o.out.exists() {
         bail!("{}: already exists; choose a new folder for the report", o.out.display());
     }
@@ -79,24 +90,17 @@ pub async fn report(o: ReportOptions) -> Result<()> {
             );
         }
     }
-    let started = std::time::Instant::now();
-    let out = o.out.clone();
-    let written = tokio::task::spawn_blocking(move || {
+    let (out, solution, threads) = (o.out.clone(), o.solution, o.threads);
+    tokio::task::spawn_blocking(move || {
         let mut names = Vec::new();
         brachyfit_case::file::write_folder_atomically(&out, |dir: &Path| -> Result<()> {
-            names = write(dir, &cases, o.solution, o.threads)?;
+            names = write(dir, &cases, solution, threads)?;
             Ok(())
         })
         .map(|()| names)
     })
     .await
-    .context("the report's task")??;
-    println!("report written to {} in {:.1} s", o.out.display(), started.elapsed().as_secs_f64());
-    println!(
-        "{}",
-        serde_json::json!({ "report": o.out, "cases": written, "seconds": started.elapsed().as_secs_f64() })
-    );
-    Ok(())
+    .context("the report's task")?
 }
 
 /// The placement runs of the store, grouped by scene.
