@@ -114,7 +114,7 @@ pub const BUILTIN_CASE: &str = "patient1-utrecht";
 /// Its default budget: two generations of the smallest population MAMaLGaM allows in ten
 /// dimensions (80), the least that is an optimisation rather than a sample. Meant to take
 /// about ten minutes on a 2-core machine; at today's cost of an evaluation (a median of
-/// 90 s on the box's first generation) it takes about two hours.
+/// 44 s on the box's first generation, two at a time) it takes about 1 h 45 min.
 pub const BUILTIN_BUDGET: u64 = 160;
 
 /// The built-in phantom's scene in `dir`: its case folder `brachyfit-phantom` and scene

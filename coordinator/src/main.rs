@@ -186,6 +186,14 @@ struct ProblemArgs {
     timeout: f64,
 }
 
+/// A placement's wall-clock limit, as every command takes it.
+fn check_timeout(timeout: f64) -> Result<()> {
+    if !(timeout.is_finite() && timeout > 0.0) {
+        anyhow::bail!("--timeout: a positive number of seconds, got {timeout}");
+    }
+    Ok(())
+}
+
 impl ProblemArgs {
     fn given(&self) -> bool {
         self.is_placement() || self.problem.is_some() || self.dims.is_some() || self.definition.is_some()
@@ -197,10 +205,7 @@ impl ProblemArgs {
 
     /// Checks what can be checked before any work (a case prepared, the phantom written).
     fn check(&self) -> Result<()> {
-        if !(self.timeout.is_finite() && self.timeout > 0.0) {
-            anyhow::bail!("--timeout: a positive number of seconds, got {}", self.timeout);
-        }
-        Ok(())
+        check_timeout(self.timeout)
     }
 
     /// The problem asked for; ZDT1 in 10 variables when none is named.
@@ -277,6 +282,31 @@ enum Study {
         #[arg(long, value_delimiter = ',', required = true)]
         seeds: Vec<u64>,
         #[arg(long, default_value = "study")]
+        name: String,
+    },
+    /// The study's experiment in one command: for each case, one study of `--runs` seeded
+    /// runs (seeds 1 to N) at the study's budget. Every scene is read, and every case
+    /// prepared, before anything is submitted.
+    Experiment {
+        #[command(flatten)]
+        remote: Remote,
+        /// Scene bundles made by `brachyfit prepare`; repeat for several cases.
+        #[arg(long = "scene", value_name = "FILE")]
+        scenes: Vec<PathBuf>,
+        /// Case folders, each prepared first into CASE.scene beside it; repeat for several.
+        #[arg(long = "case", value_name = "DIR")]
+        cases: Vec<PathBuf>,
+        /// Runs per case (the study's 20).
+        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+        runs: u64,
+        #[arg(long, default_value_t = 3_000, value_parser = clap::value_parser!(u64).range(1..))]
+        budget: u64,
+        #[arg(long, default_value_t = problem::PLACEMENT_ITERATIONS, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+        iterations: usize,
+        #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
+        timeout: f64,
+        /// Each study is named NAME-CASE.
+        #[arg(long, default_value = "experiment")]
         name: String,
     },
 }
@@ -561,6 +591,30 @@ fn run(cli: Cli) -> Result<()> {
             let problem = problem.problem()?;
             runtime()?.block_on(daemon::submit_study(&remote.get(), &name, &problem, &seeds, budget))
         }
+        Command::Study(Study::Experiment { remote, scenes, cases: dirs, runs, budget, iterations, timeout, name }) => {
+            check_timeout(timeout)?;
+            if scenes.is_empty() && dirs.is_empty() {
+                anyhow::bail!("an experiment needs at least one --scene or --case");
+            }
+            let mut paths = scenes;
+            for dir in &dirs {
+                let scene = cases::scene_path(dir);
+                cases::prepare(dir, &scene, None)?;
+                paths.push(scene);
+            }
+            let problems =
+                paths.iter().map(|p| cases::placement(p, iterations, timeout)).collect::<Result<Vec<_>>>()?;
+            let seeds: Vec<u64> = (1..=runs).collect();
+            let rt = runtime()?;
+            for problem in &problems {
+                let case = match &problem.spec {
+                    ProblemSpec::Placement { case, .. } => case.as_str(),
+                    _ => "case",
+                };
+                rt.block_on(daemon::submit_study(&remote.get(), &format!("{name}-{case}"), problem, &seeds, budget))?;
+            }
+            Ok(())
+        }
         Command::Status { remote } => {
             let status = runtime()?.block_on(daemon::status(&remote.get()))?;
             daemon::print_status(&status);
@@ -576,9 +630,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Simulate { scene, params, out, iterations, timeout, threads } => {
             logging("warn");
-            if !(timeout.is_finite() && timeout > 0.0) {
-                anyhow::bail!("--timeout: a positive number of seconds, got {timeout}");
-            }
+            check_timeout(timeout)?;
             let settings = params.iter().map(|s| setting(s)).collect::<Result<Vec<_>>>()?;
             let limits = brachyfit_case::evaluation::Limits {
                 iterations,

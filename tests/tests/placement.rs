@@ -232,4 +232,16 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     }
     let status = String::from_utf8(daemon.cli(&["status"]).stdout).unwrap();
     assert_eq!(status.lines().count(), 4, "a header, two runs, the workers: {status}");
+    // The study's experiment in one command: a study per case, the runs seeded 1 to N. A
+    // scene that cannot be read stops it before anything is submitted.
+    let missing = scratch.path("missing.scene");
+    let out =
+        daemon.cli(&["study", "experiment", "--scene", scene, "--scene", missing.to_str().unwrap(), "--runs", "3"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("missing.scene"));
+    assert_eq!(String::from_utf8(daemon.cli(&["status"]).stdout).unwrap().lines().count(), 4, "nothing submitted");
+    let out = daemon.cli(&["study", "experiment", "--scene", scene, "--runs", "3", "--budget", "2"]);
+    let submitted = last_json(&out);
+    assert_eq!(submitted["runs"].as_array().unwrap().len(), 3, "{submitted}");
+    let status = String::from_utf8(daemon.cli(&["status"]).stdout).unwrap();
+    assert_eq!(status.lines().count(), 7, "a header, five runs, the workers: {status}");
 }

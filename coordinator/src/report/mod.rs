@@ -37,15 +37,20 @@ pub struct ReportOptions {
     pub threads: usize,
 }
 
+/// One run of a case: what bounded its evaluations, which its re-simulations repeat.
+pub struct Run {
+    pub id: i64,
+    pub budget: u64,
+    pub iterations: usize,
+    pub timeout_seconds: f64,
+}
+
 /// One case's runs, as read from the store.
 pub struct Case {
     pub name: String,
     pub scene: String,
-    pub iterations: usize,
-    pub timeout_seconds: f64,
     pub bundle: Vec<u8>,
-    pub runs: Vec<i64>,
-    pub budget: u64,
+    pub runs: Vec<Run>,
     pub solutions: Vec<Solution>,
     /// Evaluations without a result (the worker reported an error).
     pub failed: usize,
@@ -117,11 +122,8 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
             let c = Case {
                 name: case,
                 scene: scene.clone(),
-                iterations,
-                timeout_seconds,
                 bundle,
                 runs: vec![],
-                budget: row.budget,
                 solutions: vec![],
                 failed: 0,
                 seconds: vec![],
@@ -129,7 +131,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
             cases.insert(scene.clone(), c);
         }
         let c = cases.get_mut(&scene).expect("inserted above");
-        c.runs.push(row.id);
+        c.runs.push(Run { id: row.id, budget: row.budget, iterations, timeout_seconds });
         for e in store.evaluations(row.id, None).await? {
             c.seconds.push(e.seconds);
             let (Some(objectives), Some(violation)) = (&e.objectives, e.violation) else {
@@ -197,15 +199,30 @@ fn write(dir: &Path, cases: &[Case], chosen: Option<Id>, threads: usize) -> Resu
         std::fs::create_dir_all(out.join("meshes")).with_context(|| format!("creating {}", out.display()))?;
         let (bundle, _) = Bundle::from_file_bytes(&case.bundle, Some(&case.scene))
             .map_err(|e| anyhow::anyhow!("case {}'s stored scene: {e}", case.name))?;
-        let limits = Limits {
-            iterations: case.iterations,
-            wall_clock: Duration::from_secs_f64(case.timeout_seconds),
-            threads: threads.max(1),
+        // One evaluation per distinct bound on the runs' solves (a case's runs may differ in
+        // their iteration budgets); the targets are prepared once.
+        let mut evaluations: Vec<(usize, u64, Evaluation)> = Vec::new();
+        for run in &case.runs {
+            if evaluations.iter().any(|(i, t, _)| *i == run.iterations && *t == run.timeout_seconds.to_bits()) {
+                continue;
+            }
+            let limits = Limits {
+                iterations: run.iterations,
+                wall_clock: Duration::from_secs_f64(run.timeout_seconds),
+                threads: threads.max(1),
+            };
+            let e = Evaluation::new(bundle.clone(), limits).map_err(|e| anyhow::anyhow!("case {}: {e}", case.name))?;
+            evaluations.push((run.iterations, run.timeout_seconds.to_bits(), e));
+        }
+        let evaluation_of = |s: &Solution| {
+            let run = case.runs.iter().find(|r| r.id == s.id.run).expect("a solution's run is the case's");
+            let found =
+                evaluations.iter().find(|(i, t, _)| *i == run.iterations && *t == run.timeout_seconds.to_bits());
+            &found.expect("an evaluation per bound").2
         };
-        let evaluation = Evaluation::new(bundle, limits).map_err(|e| anyhow::anyhow!("case {}: {e}", case.name))?;
-        let b = &evaluation.bundle;
+        let b = &bundle;
         let start: Vec<Vec<Vector3<f64>>> = b.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
-        let (start_dice, start_rms) = evaluation.score(&start);
+        let (start_dice, start_rms) = evaluations[0].2.score(&start);
         let fronts = front::fronts(&case.solutions);
         let mut wanted: Vec<usize> = fronts.selected.clone();
         let chosen_here = chosen.and_then(|id| case.solutions.iter().position(|s| s.id == id));
@@ -218,7 +235,7 @@ fn write(dir: &Path, cases: &[Case], chosen: Option<Id>, threads: usize) -> Resu
         for &i in &wanted {
             let s = &case.solutions[i];
             eprintln!("{}: simulating solution {} again", case.name, s.id);
-            resimulated.push(resimulate(&evaluation, s));
+            resimulated.push(resimulate(evaluation_of(s), s));
         }
         for r in &resimulated {
             if let Some(scored) = &r.scored {

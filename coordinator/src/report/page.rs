@@ -112,14 +112,14 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             name = escape(&c.name),
             scene = c.scene,
             runs = c.runs.len(),
-            budget = c.budget,
+            budget = join(c.runs.iter().map(|r| r.budget)),
             n = s.len(),
             infeasible = c.solutions.len() - ok,
             failed = c.failed,
             med = percentile(s, 0.5),
             p10 = percentile(s, 0.1),
             p90 = percentile(s, 0.9),
-            iters = c.iterations,
+            iters = join(c.runs.iter().map(|r| r.iterations)),
             d0 = w.start_dice[0],
             d1 = w.start_dice[1],
             r0 = w.start_rms[0],
@@ -188,6 +188,17 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
     }
     h.push_str("</body></html>\n");
     write_file(&dir.join("index.html"), &h)
+}
+
+/// Distinct values, in order, as `a, b`.
+fn join<T: PartialEq + std::fmt::Display>(values: impl Iterator<Item = T>) -> String {
+    let mut seen: Vec<T> = Vec::new();
+    for v in values {
+        if !seen.contains(&v) {
+            seen.push(v);
+        }
+    }
+    seen.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(", ")
 }
 
 /// Four significant digits, without an exponent for the study's magnitudes.
