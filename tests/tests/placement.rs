@@ -63,6 +63,7 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
     picture(&case.join("views"), (1500, 620));
     let page = std::fs::read_to_string(out.join("index.html")).unwrap();
     assert!(page.contains("same bits") && !page.contains("different bits"), "{page}");
+    assert!(page.contains("Outcomes: ") && page.contains(" while "), "how the evaluations ended: {page}");
     let table = std::fs::read_to_string(case.join("solutions.csv")).unwrap();
     let mut lines = table.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();

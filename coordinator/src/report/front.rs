@@ -53,6 +53,8 @@ pub struct Solution {
     pub rms: [Option<f64>; 2],
     pub violation: f64,
     pub status: String,
+    /// Where the simulation ended (`padding` or `loading`), as the evaluator reported it.
+    pub stage: String,
     pub seconds: f64,
 }
 
@@ -125,6 +127,7 @@ mod tests {
             rms: [None, None],
             violation,
             status: "converged".into(),
+            stage: "loading".into(),
             seconds: 1.0,
         }
     }

@@ -152,6 +152,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
                 rms: [rms(0), rms(1)],
                 violation,
                 status: details["status"].as_str().unwrap_or("unknown").to_string(),
+                stage: details["stage"].as_str().unwrap_or("unknown").to_string(),
                 seconds: e.seconds,
             });
         }

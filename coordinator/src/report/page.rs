@@ -125,6 +125,7 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             r0 = w.start_rms[0],
             r1 = w.start_rms[1],
         );
+        let _ = writeln!(h, "<p>Outcomes: {}.</p>", escape(&outcomes(&c.solutions)));
         if !f.feasible {
             h.push_str(
                 "<p><b>No simulation succeeded yet:</b> the fronts below are of the least-violating evaluations.</p>",
@@ -190,6 +191,25 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
     write_file(&dir.join("index.html"), &h)
 }
 
+/// How the evaluations ended, by status and stage, with their mean seconds: where a
+/// study's time goes.
+fn outcomes(solutions: &[Solution]) -> String {
+    let mut groups: Vec<(String, usize, f64)> = Vec::new();
+    for s in solutions {
+        let key = if s.status == "converged" { s.status.clone() } else { format!("{} while {}", s.status, s.stage) };
+        match groups.iter_mut().find(|g| g.0 == key) {
+            Some(g) => {
+                g.1 += 1;
+                g.2 += s.seconds;
+            }
+            None => groups.push((key, 1, s.seconds)),
+        }
+    }
+    groups.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+    let parts: Vec<String> = groups.iter().map(|(k, n, t)| format!("{k} {n} (mean {:.1} s)", t / *n as f64)).collect();
+    if parts.is_empty() { "none yet".into() } else { parts.join("; ") }
+}
+
 /// Distinct values, in order, as `a, b`.
 fn join<T: PartialEq + std::fmt::Display>(values: impl Iterator<Item = T>) -> String {
     let mut seen: Vec<T> = Vec::new();
@@ -208,4 +228,35 @@ fn significant(x: f64) -> String {
     }
     let digits = (3 - x.abs().log10().floor() as i32).clamp(0, 6) as usize;
     format!("{x:.digits$}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outcomes_group_by_status_and_stage_most_common_first() {
+        let s = |status: &str, stage: &str, seconds: f64| Solution {
+            id: Id { run: 1, generation: 0, index: 0 },
+            params: vec![],
+            objectives: [0.5, 0.5],
+            dice: [0.5, 0.5],
+            rms: [None, None],
+            violation: 0.0,
+            status: status.into(),
+            stage: stage.into(),
+            seconds,
+        };
+        let all = [
+            s("converged", "loading", 10.0),
+            s("not-converged", "padding", 4.0),
+            s("not-converged", "padding", 6.0),
+            s("not-converged", "loading", 90.0),
+        ];
+        assert_eq!(
+            outcomes(&all),
+            "not-converged while padding 2 (mean 5.0 s); converged 1 (mean 10.0 s); not-converged while loading 1 (mean 90.0 s)"
+        );
+        assert_eq!(outcomes(&[]), "none yet");
+    }
 }
