@@ -59,15 +59,15 @@ pub fn field(grid: &Grid, organs: &[Mapped], to_diagnostic: &Matrix4<f64>, sigma
                 continue;
             };
             let corners = c.map(|x| apply(&to_index, &x));
+            // The voxel centres in the tetrahedron's box, as an inclusive range per axis.
             let range = |a: usize| {
                 let lo = corners.iter().map(|q| q[a]).fold(f64::INFINITY, f64::min).ceil().max(0.0);
                 let hi = corners.iter().map(|q| q[a]).fold(f64::NEG_INFINITY, f64::max).floor();
-                (lo as usize, (hi.min(dims[a] as f64 - 1.0)).max(-1.0) as i64)
+                lo as i64..=hi.min(dims[a] as f64 - 1.0) as i64
             };
-            let (ri, rj, rk) = (range(0), range(1), range(2));
-            for kk in rk.0 as i64..=rk.1 {
-                for j in rj.0 as i64..=rj.1 {
-                    for i in ri.0 as i64..=ri.1 {
+            for kk in range(2) {
+                for j in range(1) {
+                    for i in range(0) {
                         let v = grid.index(i as usize, j as usize, kk as usize);
                         if source[v] != 0 {
                             continue;
@@ -86,40 +86,23 @@ pub fn field(grid: &Grid, organs: &[Mapped], to_diagnostic: &Matrix4<f64>, sigma
             }
         }
     }
-    let world = |v: usize| {
-        let (i, rest) = (v % dims[0], v / dims[0]);
-        grid.world(V::new(i as f64, (rest % dims[1]) as f64, (rest / dims[1]) as f64))
-    };
     // The organs' residual from the rigid map, extended over a box three widths around them.
     let mut residual = vec![V::zeros(); n];
     for v in 0..n {
         if source[v] != 0 {
-            residual[v] = target[v] - apply(to_diagnostic, &world(v));
+            residual[v] = target[v] - apply(to_diagnostic, &grid.centre(v));
         }
     }
-    if let Some(bounds) = bounds(&source, dims) {
-        extend(grid, &source, &mut residual, bounds, sigma);
+    if let Some((lo, hi)) = grid.bounds_of(|v| source[v] != 0) {
+        extend(grid, &source, &mut residual, (lo, hi.map(|h| h - 1)), sigma);
     }
     let displacement = (0..n)
         .map(|v| {
-            let x = world(v);
+            let x = grid.centre(v);
             apply(to_diagnostic, &x) + residual[v] - x
         })
         .collect();
     Field { grid: grid.clone(), displacement, source }
-}
-
-fn bounds(source: &[u8], dims: [usize; 3]) -> Option<([usize; 3], [usize; 3])> {
-    let mut lo = [usize::MAX; 3];
-    let mut hi = [0; 3];
-    for (v, _) in source.iter().enumerate().filter(|(_, s)| **s != 0) {
-        let ijk = [v % dims[0], (v / dims[0]) % dims[1], v / (dims[0] * dims[1])];
-        for a in 0..3 {
-            lo[a] = lo[a].min(ijk[a]);
-            hi[a] = hi[a].max(ijk[a]);
-        }
-    }
-    (lo[0] != usize::MAX).then_some((lo, hi))
 }
 
 /// Fills the voxels without a source in the organs' box (widened by three widths) with the
@@ -203,11 +186,9 @@ fn blur(values: &mut [[f64; 4]], size: [usize; 3], a: usize, width: f64) {
 /// voxel takes the label of the diagnostic voxel nearest to `x + u(x)`, 0 outside the scan.
 pub fn warp(labels: &LabelMap, field: &Field) -> LabelMap {
     let to_index = labels.grid.world_to_index();
-    let dims = field.grid.dims;
     let mut out = LabelMap::new(field.grid.clone());
     for (v, l) in out.labels.iter_mut().enumerate() {
-        let ijk = V::new((v % dims[0]) as f64, ((v / dims[0]) % dims[1]) as f64, (v / (dims[0] * dims[1])) as f64);
-        let q = apply(&to_index, &(field.grid.world(ijk) + field.displacement[v])).map(f64::round);
+        let q = apply(&to_index, &(field.grid.centre(v) + field.displacement[v])).map(f64::round);
         let inside = (0..3).all(|a| q[a] >= 0.0 && q[a] < labels.grid.dims[a] as f64);
         if inside {
             *l = labels.labels[labels.grid.index(q.x as usize, q.y as usize, q.z as usize)];
@@ -242,8 +223,7 @@ mod tests {
         let mut inside = 0;
         let mut far = 0;
         for v in 0..grid.len() {
-            let ijk = V::new((v % 40) as f64, ((v / 40) % 36) as f64, (v / 1440) as f64);
-            let x = grid.world(ijk);
+            let x = grid.centre(v);
             let u = f.displacement[v];
             if f.source[v] == 1 {
                 inside += 1;
@@ -265,7 +245,7 @@ mod tests {
         let dgrid = Grid::axis_aligned([30, 30, 30], [1.0, 1.0, 1.0], V::new(-20.0, -10.0, -10.0));
         let mut labels = LabelMap::new(dgrid.clone());
         for v in 0..dgrid.len() {
-            let x = dgrid.world(V::new((v % 30) as f64, ((v / 30) % 30) as f64, (v / 900) as f64));
+            let x = dgrid.centre(v);
             let y = x + V::new(3.0, 0.0, 0.0);
             if (0..3).all(|c| y[c] > 0.0 && y[c] < 10.0) {
                 labels.labels[v] = 5;
@@ -274,7 +254,7 @@ mod tests {
         let warped = warp(&labels, &f);
         let (mut deep, mut outside) = (0, 0);
         for v in 0..grid.len() {
-            let x = grid.world(V::new((v % 40) as f64, ((v / 40) % 36) as f64, (v / 1440) as f64));
+            let x = grid.centre(v);
             let y = inverse * (x - b);
             if f.source[v] == 1 && (0..3).all(|c| y[c] > 1.0 && y[c] < 9.0) {
                 deep += 1;

@@ -85,6 +85,30 @@ impl Grid {
         i + self.dims[0] * (j + self.dims[1] * k)
     }
 
+    /// The voxel indices `(i, j, k)` of the `n`th voxel in NIfTI order: `index`'s inverse.
+    pub fn voxel(&self, n: usize) -> [usize; 3] {
+        let [nx, ny, _] = self.dims;
+        [n % nx, (n / nx) % ny, n / (nx * ny)]
+    }
+
+    /// The world position of the `n`th voxel's centre.
+    pub fn centre(&self, n: usize) -> Vector3<f64> {
+        self.world(Vector3::from(self.voxel(n).map(|i| i as f64)))
+    }
+
+    /// The voxel index box `[lo, hi)` of the voxels `inside` takes, or `None` if none.
+    pub fn bounds_of(&self, inside: impl Fn(usize) -> bool) -> Option<([usize; 3], [usize; 3])> {
+        let (mut lo, mut hi) = ([usize::MAX; 3], [0; 3]);
+        for n in (0..self.len()).filter(|&n| inside(n)) {
+            let ijk = self.voxel(n);
+            for a in 0..3 {
+                lo[a] = lo[a].min(ijk[a]);
+                hi[a] = hi[a].max(ijk[a] + 1);
+            }
+        }
+        (lo[0] != usize::MAX).then_some((lo, hi))
+    }
+
     /// The 3x3 part: columns are the voxel axes' steps in world millimetres.
     pub fn linear(&self) -> Matrix3<f64> {
         self.affine.fixed_view::<3, 3>(0, 0).into_owned()
@@ -135,16 +159,7 @@ impl LabelMap {
 
     /// The voxel index box `[lo, hi)` holding `label`, or `None` if it is absent.
     pub fn bounds(&self, label: u16) -> Option<([usize; 3], [usize; 3])> {
-        let [nx, ny, _] = self.grid.dims;
-        let (mut lo, mut hi) = ([usize::MAX; 3], [0; 3]);
-        for (n, _) in self.labels.iter().enumerate().filter(|(_, l)| **l == label) {
-            let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
-            for a in 0..3 {
-                lo[a] = lo[a].min(ijk[a]);
-                hi[a] = hi[a].max(ijk[a] + 1);
-            }
-        }
-        (lo[0] != usize::MAX).then_some((lo, hi))
+        self.grid.bounds_of(|n| self.labels[n] == label)
     }
 }
 

@@ -64,10 +64,9 @@ impl Field {
             return Err(IsoError::Spacing(h));
         }
         let inside = |l: u16| labels.contains(&l);
-        let [nx, ny, _] = map.grid.dims;
         let (mut lo, mut hi) = ([usize::MAX; 3], [0usize; 3]);
         for (n, _) in map.labels.iter().enumerate().filter(|(_, l)| inside(**l)) {
-            let ijk = [n % nx, (n / nx) % ny, n / (nx * ny)];
+            let ijk = map.grid.voxel(n);
             for a in 0..3 {
                 lo[a] = lo[a].min(ijk[a]);
                 hi[a] = hi[a].max(ijk[a]);

@@ -269,10 +269,8 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
     let inverse = transform.try_inverse().expect("a rigid transform is invertible");
     let cavity = || {
         let mut planning = LabelMap::new(grid.clone());
-        let [nx, ny, _] = grid.dims;
         for (n, l) in planning.labels.iter_mut().enumerate() {
-            let ijk = V::new((n % nx) as f64, ((n / nx) % ny) as f64, (n / (nx * ny)) as f64);
-            if anatomy.label(&apply(&inverse, &grid.world(ijk))) != 0 {
+            if anatomy.label(&apply(&inverse, &grid.centre(n))) != 0 {
                 *l = 3;
             }
         }

@@ -9,6 +9,7 @@ use brachyfit_case::bundle::Bundle;
 use brachyfit_case::definition::Case;
 use brachyfit_case::evaluation::{Evaluation, Limits};
 use brachyfit_case::file::error;
+use brachyfit_case::grid::LabelMap;
 use brachyfit_case::prepare::{PrepareOptions, prepare as prepare_case};
 use brachyfit_case::simulate::Params;
 use brachyfit_common::placement;
@@ -77,12 +78,13 @@ pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>) -> Result<()> {
 /// planning grid, and the targets, in a folder created whole.
 fn write_export(bundle: &Bundle, dir: &Path) -> Result<()> {
     let start: Vec<Vec<V>> = bundle.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
-    brachyfit_case::file::write_folder_atomically(dir, |tmp: &Path| write_state(bundle, &start, tmp, "start"))
+    brachyfit_case::file::write_folder_atomically(dir, |tmp: &Path| write_state(bundle, &start, tmp, "start").map(drop))
 }
 
 /// Each organ's mesh at `positions` as `NAME-TAG.vtu`, both organs' masks on the planning
-/// grid as `TAG-masks.nii.gz`, and the targets as `targets.nii.gz`, into `dir`.
-pub(crate) fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag: &str) -> Result<()> {
+/// grid as `TAG-masks.nii.gz`, and the targets as `targets.nii.gz`, into `dir`; returns the
+/// masks.
+pub(crate) fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag: &str) -> Result<LabelMap> {
     let targets = bundle.targets.labels().map_err(anyhow::Error::msg)?;
     for (k, b) in bundle.scene.bodies.iter().enumerate() {
         brachyfit_case::vtu::write(&dir.join(format!("{}-{tag}.vtu", b.name)), &b.mesh, Some(&positions[k]))?;
@@ -91,7 +93,15 @@ pub(crate) fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag
     let masks = brachyfit_case::evaluation::masks(&bundle.scene, positions, &targets.grid, labels)?;
     brachyfit_case::nifti::write_labels(&dir.join(format!("{tag}-masks.nii.gz")), &masks, bundle.convention)?;
     brachyfit_case::nifti::write_labels(&dir.join("targets.nii.gz"), &targets, bundle.convention)?;
-    Ok(())
+    Ok(masks)
+}
+
+/// A case folder prepared into its scene beside it (`scene_path`), as `run --case` and
+/// `study experiment --case` take it; returns the scene's path.
+pub fn prepare_beside(dir: &Path) -> Result<PathBuf> {
+    let scene = scene_path(dir);
+    prepare(dir, &scene, None)?;
+    Ok(scene)
 }
 
 /// Where `run --case DIR` keeps the scene it prepares: `DIR.scene` beside the folder.

@@ -212,9 +212,7 @@ impl ProblemArgs {
     fn problem(&self) -> Result<Problem> {
         self.check()?;
         if let Some(dir) = &self.case {
-            let scene = cases::scene_path(dir);
-            cases::prepare(dir, &scene, None)?;
-            return self.placement(&scene);
+            return self.placement(&cases::prepare_beside(dir)?);
         }
         if let Some(scene) = &self.scene {
             return self.placement(scene);
@@ -598,9 +596,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             let mut paths = scenes;
             for dir in &dirs {
-                let scene = cases::scene_path(dir);
-                cases::prepare(dir, &scene, None)?;
-                paths.push(scene);
+                paths.push(cases::prepare_beside(dir)?);
             }
             let problems =
                 paths.iter().map(|p| cases::placement(p, iterations, timeout)).collect::<Result<Vec<_>>>()?;

@@ -7,6 +7,7 @@ use super::figure::{FAMILY, colour, error};
 use super::front::{Fronts, Solution};
 use anyhow::Result;
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 pub const SIZE: (u32, u32) = (900, 900);
@@ -34,6 +35,33 @@ fn range(values: impl Iterator<Item = f64>, lo: f64, hi: f64) -> std::ops::Range
     (a - pad).max(lo)..(b + pad).min(hi)
 }
 
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Both panels' axes: units in the descriptions, the grid's minor lines thinned.
+fn axes<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, x: &str, y: &str) -> Result<()> {
+    chart
+        .configure_mesh()
+        .max_light_lines(1)
+        .x_desc(x)
+        .y_desc(y)
+        .label_style((FAMILY, 15))
+        .axis_desc_style((FAMILY, 17))
+        .draw()
+        .map_err(error)
+}
+
+/// Both panels' legends, where the panel leaves room.
+fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, position: SeriesLabelPosition) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .label_font((FAMILY, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(position)
+        .draw()
+        .map_err(error)
+}
+
 pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -> Result<()> {
     root.fill(&WHITE).map_err(error)?;
     let s = c.solutions;
@@ -55,15 +83,7 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         .y_label_area_size(60)
         .build_cartesian_2d(x.clone(), y)
         .map_err(error)?;
-    chart
-        .configure_mesh()
-        .max_light_lines(1)
-        .x_desc("Dice vagina-uterus")
-        .y_desc("Dice bladder")
-        .label_style((FAMILY, 15))
-        .axis_desc_style((FAMILY, 17))
-        .draw()
-        .map_err(error)?;
+    axes(&mut chart, "Dice vagina-uterus", "Dice bladder")?;
     let grey = RGBColor(170, 170, 170);
     chart
         .draw_series(on_runs.iter().map(|&i| Circle::new((s[i].dice[0], s[i].dice[1]), 3, grey.filled())))
@@ -98,14 +118,7 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         .map_err(error)?
         .label(format!("pre-optimisation ({:.3}, {:.3})", c.start_dice[0], c.start_dice[1]))
         .legend(move |(x, y)| Cross::new((x + 10, y), 6, red.stroke_width(3)));
-    chart
-        .configure_series_labels()
-        .label_font((FAMILY, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerLeft)
-        .draw()
-        .map_err(error)?;
+    legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
 
     // The RMS distances of the aggregated front's solutions, on the same Dice axis.
     let rms: Vec<(f64, [Option<f64>; 2])> = f.aggregated.iter().map(|&i| (s[i].dice[0], s[i].rms)).collect();
@@ -121,15 +134,7 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         .y_label_area_size(60)
         .build_cartesian_2d(x, 0.0..top_rms * 1.15)
         .map_err(error)?;
-    lower
-        .configure_mesh()
-        .max_light_lines(1)
-        .x_desc("Dice vagina-uterus of the front's solution")
-        .y_desc("RMS distance (mm)")
-        .label_style((FAMILY, 15))
-        .axis_desc_style((FAMILY, 17))
-        .draw()
-        .map_err(error)?;
+    axes(&mut lower, "Dice vagina-uterus of the front's solution", "RMS distance (mm)")?;
     let dark = RGBColor(60, 60, 60);
     for (organ, name) in [(0, "vagina-uterus"), (1, "bladder")] {
         let points = rms.iter().filter_map(|(d, r)| r[organ].map(|v| (*d, v)));
@@ -147,13 +152,6 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
                 .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 5, grey.filled()));
         }
     }
-    lower
-        .configure_series_labels()
-        .label_font((FAMILY, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(error)?;
+    legend(&mut lower, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }

@@ -58,9 +58,8 @@ pub fn write(dir: &Path, bundle: &Bundle, positions: &[Vec<Vector3<f64>>], targe
     )?;
     let warped = warp(&diagnostic.labels().map_err(anyhow::Error::msg)?, &f);
     brachyfit_case::nifti::write_labels(&dir.join("warped-diagnostic.nii.gz"), &warped, bundle.convention)?;
-    crate::cases::write_state(bundle, positions, dir, "simulated")?;
+    let simulated = crate::cases::write_state(bundle, positions, dir, "simulated")?;
     let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
-    let simulated = brachyfit_case::evaluation::masks(&bundle.scene, positions, &targets.grid, labels)?;
     let warped_dice: [f64; 2] = std::array::from_fn(|k| {
         let l = labels[k];
         let both = simulated.labels.iter().zip(&warped.labels).filter(|(a, b)| **a == l && **b == l).count();

@@ -196,87 +196,90 @@ fn write(dir: &Path, cases: &[Case], chosen: Option<Id>, threads: usize) -> Resu
     let names = folders(cases);
     let mut written = Vec::new();
     for (case, folder) in cases.iter().zip(&names) {
-        let out = dir.join(folder);
-        std::fs::create_dir_all(out.join("meshes")).with_context(|| format!("creating {}", out.display()))?;
-        let (bundle, _) = Bundle::from_file_bytes(&case.bundle, Some(&case.scene))
-            .map_err(|e| anyhow::anyhow!("case {}'s stored scene: {e}", case.name))?;
-        // One evaluation per distinct bound on the runs' solves (a case's runs may differ in
-        // their iteration budgets); the targets are prepared once.
-        let mut evaluations: Vec<(usize, u64, Evaluation)> = Vec::new();
-        for run in &case.runs {
-            if evaluations.iter().any(|(i, t, _)| *i == run.iterations && *t == run.timeout_seconds.to_bits()) {
-                continue;
-            }
-            let limits = Limits {
-                iterations: run.iterations,
-                wall_clock: Duration::from_secs_f64(run.timeout_seconds),
-                threads: threads.max(1),
-            };
-            let e = Evaluation::new(bundle.clone(), limits).map_err(|e| anyhow::anyhow!("case {}: {e}", case.name))?;
-            evaluations.push((run.iterations, run.timeout_seconds.to_bits(), e));
-        }
-        let evaluation_of = |s: &Solution| {
-            let run = case.runs.iter().find(|r| r.id == s.id.run).expect("a solution's run is the case's");
-            let found =
-                evaluations.iter().find(|(i, t, _)| *i == run.iterations && *t == run.timeout_seconds.to_bits());
-            &found.expect("an evaluation per bound").2
-        };
-        let b = &bundle;
-        let start: Vec<Vec<Vector3<f64>>> = b.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
-        let (start_dice, start_rms) = evaluations[0].2.score(&start);
-        let fronts = front::fronts(&case.solutions);
-        let mut wanted: Vec<usize> = fronts.selected.clone();
-        let chosen_here = chosen.and_then(|id| case.solutions.iter().position(|s| s.id == id));
-        for i in fronts.best_average.into_iter().chain(chosen_here) {
-            if !wanted.contains(&i) {
-                wanted.push(i);
-            }
-        }
-        let mut resimulated = Vec::new();
-        for &i in &wanted {
-            let s = &case.solutions[i];
-            eprintln!("{}: simulating solution {} again", case.name, s.id);
-            resimulated.push(resimulate(evaluation_of(s), s));
-        }
-        for r in &resimulated {
-            if let Some(scored) = &r.scored {
-                for (k, body) in b.scene.bodies.iter().enumerate() {
-                    let path = out.join("meshes").join(format!("{}-{}.vtu", r.id, body.name));
-                    brachyfit_case::vtu::write(&path, &body.mesh, Some(&scored.positions[k]))?;
-                }
-            }
-        }
-        let chart_data =
-            chart::FrontChart { case: &case.name, solutions: &case.solutions, fronts: &fronts, start_dice, start_rms };
-        render!(&out.join("front"), chart::SIZE, |root: &_| chart::draw(root, &chart_data))?;
-        let targets = b.targets.labels().map_err(anyhow::Error::msg)?;
-        let labels = [b.targets.vagina_uterus, b.targets.bladder];
-        let mut shown = Vec::new();
-        for (k, &i) in fronts.selected.iter().enumerate() {
-            let Some(scored) =
-                resimulated.iter().find(|r| r.id == case.solutions[i].id).and_then(|r| r.scored.as_ref())
-            else {
-                continue;
-            };
-            let m = masks(&b.scene, &scored.positions, &targets.grid, labels)?;
-            shown.push((case.solutions[i].id.to_string(), colour(k), m));
-        }
-        let v =
-            views::Views { case: &case.name, convention: b.convention, targets: &targets, labels, solutions: shown };
-        render!(&out.join("views"), views::SIZE, |root: &_| views::draw(root, &v))?;
-        page::tables(&out, case, &fronts, &resimulated)?;
-        if let Some(i) = chosen_here {
-            let id = case.solutions[i].id;
-            let r = resimulated.iter().find(|r| r.id == id).expect("the chosen solution was simulated");
-            let Some(scored) = &r.scored else {
-                bail!("--solution {id}: its simulation failed again: {}", r.error.as_deref().unwrap_or("no result"));
-            };
-            deformation::write(&dir.join(format!("solution-{id}")), b, &scored.positions, &targets)?;
-        }
-        written.push(Written { folder: folder.clone(), fronts, start_dice, start_rms, resimulated });
+        written.push(write_case(dir, folder, case, chosen, threads)?);
     }
     page::index(dir, cases, &written, chosen)?;
     Ok(names)
+}
+
+/// One case's folder in `dir` (and, if `chosen` is one of its solutions, its deformation).
+fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads: usize) -> Result<Written> {
+    let out = &dir.join(folder);
+    std::fs::create_dir_all(out.join("meshes")).with_context(|| format!("creating {}", out.display()))?;
+    let (bundle, _) = Bundle::from_file_bytes(&case.bundle, Some(&case.scene))
+        .map_err(|e| anyhow::anyhow!("case {}'s stored scene: {e}", case.name))?;
+    // One evaluation per distinct bound on the runs' solves (a case's runs may differ in
+    // their iteration budgets), each preparing the targets (half a second).
+    let bound = |run: &Run| (run.iterations, run.timeout_seconds.to_bits());
+    let mut evaluations: Vec<((usize, u64), Evaluation)> = Vec::new();
+    for run in &case.runs {
+        if evaluations.iter().any(|(b, _)| *b == bound(run)) {
+            continue;
+        }
+        let limits = Limits {
+            iterations: run.iterations,
+            wall_clock: Duration::from_secs_f64(run.timeout_seconds),
+            threads: threads.max(1),
+        };
+        let e = Evaluation::new(bundle.clone(), limits).map_err(|e| anyhow::anyhow!("case {}: {e}", case.name))?;
+        evaluations.push((bound(run), e));
+    }
+    let evaluation_of = |s: &Solution| {
+        let run = case.runs.iter().find(|r| r.id == s.id.run).expect("a solution's run is the case's");
+        &evaluations.iter().find(|(b, _)| *b == bound(run)).expect("an evaluation per bound").1
+    };
+    let b = &bundle;
+    let start: Vec<Vec<Vector3<f64>>> = b.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
+    let (start_dice, start_rms) = evaluations[0].1.score(&start);
+    let fronts = front::fronts(&case.solutions);
+    let mut wanted: Vec<usize> = fronts.selected.clone();
+    let chosen_here = chosen.and_then(|id| case.solutions.iter().position(|s| s.id == id));
+    for i in fronts.best_average.into_iter().chain(chosen_here) {
+        if !wanted.contains(&i) {
+            wanted.push(i);
+        }
+    }
+    let mut resimulated = Vec::new();
+    for &i in &wanted {
+        let s = &case.solutions[i];
+        eprintln!("{}: simulating solution {} again", case.name, s.id);
+        resimulated.push(resimulate(evaluation_of(s), s));
+    }
+    for r in &resimulated {
+        if let Some(scored) = &r.scored {
+            for (k, body) in b.scene.bodies.iter().enumerate() {
+                let path = out.join("meshes").join(format!("{}-{}.vtu", r.id, body.name));
+                brachyfit_case::vtu::write(&path, &body.mesh, Some(&scored.positions[k]))?;
+            }
+        }
+    }
+    let chart_data =
+        chart::FrontChart { case: &case.name, solutions: &case.solutions, fronts: &fronts, start_dice, start_rms };
+    render!(&out.join("front"), chart::SIZE, |root: &_| chart::draw(root, &chart_data))?;
+    let targets = b.targets.labels().map_err(anyhow::Error::msg)?;
+    let labels = [b.targets.vagina_uterus, b.targets.bladder];
+    let mut shown = Vec::new();
+    for (k, &i) in fronts.selected.iter().enumerate() {
+        let Some(scored) = resimulated.iter().find(|r| r.id == case.solutions[i].id).and_then(|r| r.scored.as_ref())
+        else {
+            continue;
+        };
+        let m = masks(&b.scene, &scored.positions, &targets.grid, labels)?;
+        shown.push((case.solutions[i].id.to_string(), colour(k), m));
+    }
+    let v = views::Views { case: &case.name, convention: b.convention, targets: &targets, labels, solutions: shown };
+    render!(&out.join("views"), views::SIZE, |root: &_| views::draw(root, &v))?;
+    page::tables(&out, case, &fronts, &resimulated)?;
+    if let Some(i) = chosen_here {
+        let id = case.solutions[i].id;
+        let r = resimulated.iter().find(|r| r.id == id).expect("the chosen solution was simulated");
+        let Some(scored) = &r.scored else {
+            bail!("--solution {id}: its simulation failed again: {}", r.error.as_deref().unwrap_or("no result"));
+        };
+        deformation::write(&dir.join(format!("solution-{id}")), b, &scored.positions, &targets)?;
+    }
+
+    Ok(Written { folder: folder.to_string(), fronts, start_dice, start_rms, resimulated })
 }
 
 fn resimulate(evaluation: &Evaluation, s: &Solution) -> Resimulated {

@@ -55,7 +55,7 @@ pub fn planes(targets: &LabelMap, labels: [u16; 2]) -> Vec<Plane> {
     let mut count = 0usize;
     for (v, l) in targets.labels.iter().enumerate() {
         if labels.contains(l) && *l != 0 {
-            let ijk = [v % dims[0], (v / dims[0]) % dims[1], v / (dims[0] * dims[1])];
+            let ijk = g.voxel(v);
             for a in 0..3 {
                 sum[a] += ijk[a] as f64;
             }
