@@ -164,6 +164,11 @@ pub struct Made {
     pub name: String,
     /// Labelled volumes of the planning map (cm^3): vagina-uterus, bladder.
     pub planning_volumes: [f64; 2],
+    /// The hidden parameters the planning contours were simulated at, the bladder's volume
+    /// absolute (cm^3). Not printed: only `consistent` tells its truth (`truth.toml`); the
+    /// others' stay hidden from whoever calibrates them.
+    #[serde(skip)]
+    pub truth: Params,
     pub truth_status: String,
     pub seconds: f64,
 }
@@ -313,6 +318,7 @@ pub fn make(name: &str, out: &Path, o: &PrepareOptions) -> Result<Made, PhantomE
     Ok(Made {
         name: p.name.into(),
         planning_volumes,
+        truth,
         truth_status: outcome.status.to_string(),
         seconds: started.elapsed().as_secs_f64(),
     })

@@ -67,6 +67,32 @@ impl Default for PrepareOptions {
     }
 }
 
+impl PrepareOptions {
+    /// The default options with the organs' outer walls decimated to `scale` times the
+    /// default vertex counts (800 vagina-uterus, 250 bladder; lumens follow the wall's
+    /// density). How fine the meshes are is the lever between an evaluation's time and its
+    /// Dice error (`brachyfit bench accuracy`).
+    pub fn with_resolution(scale: f64) -> Result<PrepareOptions, PrepareError> {
+        if !(RESOLUTIONS.0..=RESOLUTIONS.1).contains(&scale) {
+            return Err(PrepareError::Bad(format!(
+                "resolution {scale} is outside [{}, {}] (times the default vertex counts)",
+                RESOLUTIONS.0, RESOLUTIONS.1
+            )));
+        }
+        let mut o = PrepareOptions::default();
+        let scaled = |n: usize| ((n as f64 * scale).round() as usize).max(1);
+        o.organs.vagina_uterus_vertices = scaled(o.organs.vagina_uterus_vertices);
+        o.organs.bladder_vertices = scaled(o.organs.bladder_vertices);
+        Ok(o)
+    }
+}
+
+/// The resolutions `with_resolution` accepts, bounds that only keep a request sane: at 0.5
+/// the built-in phantom's bladder already passes through itself after decimation (which
+/// preparing refuses, naming the triangles), and at 2 an evaluation takes 1.8 times the
+/// default's (`brachyfit bench accuracy`).
+pub const RESOLUTIONS: (f64, f64) = (0.25, 4.0);
+
 #[derive(Debug, thiserror::Error)]
 pub enum PrepareError {
     #[error(transparent)]

@@ -7,10 +7,12 @@ use crate::bundle::Targets;
 use crate::surface::outer_wall;
 use crate::voxelize::voxelize;
 use brachyfit_common::placement;
+use brachyfit_fem::dynamics::{self, DynamicOptions};
 use brachyfit_fem::scene::{Scene, SceneError, Sphere};
 use brachyfit_fem::statics::{StaticOptions, solve};
 use brachyfit_fem::status::Status;
 use brachyfit_fem::sweep::{Motion, SweepOptions, sweep};
+use brachyfit_fem::system::System;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -108,6 +110,8 @@ pub struct Outcome {
     pub bladder_volume: f64,
     /// Newton iterations, the padding's sweep and the equilibrium together.
     pub iterations: usize,
+    /// Load increments (quasi-static) or time steps taken (`Loading::Dynamic`).
+    pub steps: usize,
     pub seconds: f64,
 }
 
@@ -121,6 +125,17 @@ pub fn parameterised(scene: &Scene, p: &Params) -> Scene {
     s
 }
 
+/// How the force and the bladder's fill are applied once the padding is in.
+#[derive(Clone, Debug)]
+pub enum Loading {
+    /// To equilibrium: what every evaluation does.
+    Static(StaticOptions),
+    /// Integrated in time from rest, ending wherever the time span ends: the study's kind of
+    /// simulation, for `brachyfit bench accuracy` to compare. (An explicit step has no
+    /// volume constraint to solve, so under symplectic Euler the bladder is not filled.)
+    Dynamic(DynamicOptions),
+}
+
 /// `statics.newton.budget`, when set, bounds the sweep and the equilibrium together: what
 /// the sweep spends, the equilibrium does not get.
 pub fn simulate(
@@ -130,10 +145,24 @@ pub fn simulate(
     statics: &StaticOptions,
     sweeping: &SweepOptions,
 ) -> Result<Outcome, SceneError> {
+    simulate_with(scene, padding, p, &Loading::Static(statics.clone()), sweeping)
+}
+
+/// `simulate` with the loads applied as `loading` says; the padding is always swept in
+/// quasi-statically (it is how the model is built, not a result).
+pub fn simulate_with(
+    scene: &Scene,
+    padding: &[V],
+    p: &Params,
+    loading: &Loading,
+    sweeping: &SweepOptions,
+) -> Result<Outcome, SceneError> {
     let started = std::time::Instant::now();
-    let mut statics = statics.clone();
+    let mut loading = loading.clone();
     let mut sweeping = sweeping.clone();
-    sweeping.newton.budget = statics.newton.budget;
+    if let Loading::Static(statics) = &loading {
+        sweeping.newton.budget = statics.newton.budget;
+    }
     let mut swept_iterations = 0;
     let mut s = parameterised(scene, p);
     let motions: Vec<Motion> = padding
@@ -168,16 +197,22 @@ pub fn simulate(
                 bladder_volume: f64::NAN,
                 positions,
                 iterations: swept_iterations,
+                steps: 0,
                 seconds: started.elapsed().as_secs_f64(),
             });
         }
-        statics.newton.budget = statics.newton.budget.map(|b| b.saturating_sub(swept_iterations).max(1));
+        if let Loading::Static(statics) = &mut loading {
+            statics.newton.budget = statics.newton.budget.map(|b| b.saturating_sub(swept_iterations).max(1));
+        }
         for (b, x) in s.bodies.iter_mut().zip(positions) {
             b.start = Some(x);
         }
         s.spheres = motions.iter().map(|m| m.to).collect();
     }
-    let sim = solve(&s, &statics)?;
+    let sim = match &loading {
+        Loading::Static(statics) => solve(&s, statics)?,
+        Loading::Dynamic(d) => dynamics::run(&System::new(&s)?, d),
+    };
     tracing::debug!(seconds = sim.seconds, increments = sim.increments, stats = ?sim.stats, "simulation solved");
     let positions = split(&sim.positions, &s);
     Ok(Outcome {
@@ -186,6 +221,7 @@ pub fn simulate(
         bladder_volume: sim.lumen_volumes.first().copied().unwrap_or(f64::NAN) / 1e3,
         positions,
         iterations: swept_iterations + sim.stats.iterations,
+        steps: sim.increments,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

@@ -34,14 +34,14 @@ pub fn phantom(name: &str, out: &Path) -> Result<()> {
     Ok(())
 }
 
-pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>) -> Result<()> {
+pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>, resolution: f64) -> Result<()> {
+    let options = PrepareOptions::with_resolution(resolution).map_err(|e| anyhow::anyhow!("--resolution: {e}"))?;
     let case = Case::read(dir)?;
     if export.is_some_and(|e| e.exists()) {
         let e = export.unwrap_or(Path::new(""));
         return Err(error(e, "already exists; choose a new folder for the export").into());
     }
-    let (bundle, timings) =
-        prepare_case(&case, &PrepareOptions::default()).with_context(|| format!("preparing {}", dir.display()))?;
+    let (bundle, timings) = prepare_case(&case, &options).with_context(|| format!("preparing {}", dir.display()))?;
     if let Some(e) = export {
         write_export(&bundle, e)?;
     }
@@ -100,7 +100,7 @@ pub(crate) fn write_state(bundle: &Bundle, positions: &[Vec<V>], dir: &Path, tag
 /// `study experiment --case` take it; returns the scene's path.
 pub fn prepare_beside(dir: &Path) -> Result<PathBuf> {
     let scene = scene_path(dir);
-    prepare(dir, &scene, None)?;
+    prepare(dir, &scene, None, 1.0)?;
     Ok(scene)
 }
 
@@ -124,7 +124,8 @@ pub const BUILTIN_CASE: &str = "patient1-utrecht";
 /// Its default budget: two generations of the smallest population MAMaLGaM allows in ten
 /// dimensions (80), the least that is an optimisation rather than a sample. Meant to take
 /// about ten minutes on a 2-core machine; at today's cost of an evaluation (a median of
-/// 44 s on the box's first generation, two at a time) it takes about 1 h 45 min.
+/// 44 s on the box's first generation, 25 s of throughput on two workers) it takes a little
+/// over an hour.
 pub const BUILTIN_BUDGET: u64 = 160;
 
 /// The built-in phantom's scene in `dir`: its case folder `brachyfit-phantom` and scene
@@ -138,7 +139,7 @@ pub fn builtin_scene(dir: &Path) -> Result<PathBuf> {
     }
     if !scene.exists() {
         eprintln!("preparing {} into {}", case.display(), scene.display());
-        prepare(&case, &scene, None)?;
+        prepare(&case, &scene, None, 1.0)?;
     }
     Ok(scene)
 }

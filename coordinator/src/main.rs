@@ -70,9 +70,11 @@ enum Command {
         /// Local worker processes.
         #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=256))]
         workers: u64,
-        /// Tasks each local worker leases at a time (raise for millisecond evaluations).
-        #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=64))]
-        worker_batch: u32,
+        /// Tasks each local worker leases at a time (default: 1 for a placement, whose
+        /// evaluations take seconds to minutes, so none waits in a busy worker's queue while
+        /// another idles; 4 for the others, where round trips dominate).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
+        worker_batch: Option<u32>,
     },
     /// Studies on a running coordinator.
     #[command(subcommand)]
@@ -101,6 +103,10 @@ enum Command {
         /// Also write the start state here: meshes (VTU), masks on the planning grid (NIfTI).
         #[arg(long)]
         export: Option<PathBuf>,
+        /// How fine the organ meshes are: the outer walls' vertices relative to the default
+        /// (800 vagina-uterus, 250 bladder), 0.25 to 4.
+        #[arg(long, default_value_t = 1.0)]
+        resolution: f64,
     },
     /// One evaluation of a scene, run here: the deformed meshes (VTU) and masks (NIfTI) in
     /// OUT, one JSON line with both Dice values, both RMS distances, status, violation and
@@ -381,6 +387,24 @@ enum Bench {
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
     },
+    /// Seconds per evaluation against Dice error: a built-in phantom prepared at several
+    /// mesh resolutions and simulated at three parameter settings, quasi-statically at
+    /// several tolerances and, on the mesh nearest the default, by implicit Euler and by the
+    /// study's explicit Euler, each compared with the finest, tightest quasi-static run.
+    /// Writes OUT/accuracy.csv and the chart OUT/accuracy.png and .svg (Gmsh needed).
+    Accuracy {
+        /// The folder to create (must not exist).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        #[arg(long, default_value = "patient1-utrecht")]
+        case: String,
+        /// Mesh resolutions: outer-wall vertices relative to the default.
+        #[arg(long, value_delimiter = ',', default_values_t = [0.7, 1.0, 1.4, 2.0])]
+        resolutions: Vec<f64>,
+        /// Force-residual tolerances of the quasi-static runs.
+        #[arg(long, value_delimiter = ',', default_values_t = [1e-3, 1e-6, 1e-9])]
+        tolerances: Vec<f64>,
+    },
     /// The FEM validation problems (sphere, cantilever, contact) as tables.
     Validate,
     /// The phantom's organs from label map to tetrahedral mesh (Gmsh needed): resolution,
@@ -466,6 +490,17 @@ fn run(cli: Cli) -> Result<()> {
             let rows = bench::sim::run(&scale, repeats as usize, threads as usize, &scene)?;
             print!("{}", bench::sim::table(&rows));
             println!("{}", serde_json::json!({ "bench": "sim", "threads": threads, "rows": rows }));
+            Ok(())
+        }
+        Command::Bench(Bench::Accuracy { out, case, resolutions, tolerances }) => {
+            logging("warn");
+            let o = bench::accuracy::Options { case, resolutions, tolerances, ..Default::default() };
+            let b = bench::accuracy::run(&o, &out)?;
+            print!("{}", bench::accuracy::table(&b));
+            println!(
+                "{}",
+                serde_json::json!({"out": out, "meshes": b.meshes, "settings": b.settings, "reference": {"resolution": b.reference.0, "method": b.reference.1}, "seconds": b.seconds, "rows": b.rows})
+            );
             Ok(())
         }
         Command::Bench(Bench::Stability { out }) => {
@@ -576,6 +611,7 @@ fn run(cli: Cli) -> Result<()> {
                 let scene = cases::builtin_scene(std::path::Path::new("."))?;
                 (problem.placement(&scene)?, budget.unwrap_or(cases::BUILTIN_BUDGET))
             };
+            let worker_batch = worker_batch.unwrap_or(if problem.spec.scene().is_some() { 1 } else { 4 });
             runtime()?.block_on(daemon::run(daemon::RunOptions {
                 problem,
                 budget,
@@ -620,9 +656,9 @@ fn run(cli: Cli) -> Result<()> {
             logging("warn");
             cases::phantom(&case, &out)
         }
-        Command::Prepare { case, out, export } => {
+        Command::Prepare { case, out, export, resolution } => {
             logging("warn");
-            cases::prepare(&case, &out, export.as_deref())
+            cases::prepare(&case, &out, export.as_deref(), resolution)
         }
         Command::Simulate { scene, params, out, iterations, timeout, threads } => {
             logging("warn");

@@ -74,6 +74,8 @@ pub struct Daemon {
     lease_timeout_ms: u64,
     /// Certificate, key and the CA that verifies them, when serving TLS.
     tls: Option<(PathBuf, PathBuf, PathBuf)>,
+    /// Where its log goes, appended across restarts (else the test's own stderr).
+    pub log: Option<PathBuf>,
     child: Option<Child>,
 }
 
@@ -85,16 +87,36 @@ impl Daemon {
     /// With `tls = Some((cert, key, ca))` the daemon serves TLS and clients verify it
     /// against `ca`.
     pub fn start_with(dir: &Path, lease_timeout_ms: u64, tls: Option<(PathBuf, PathBuf, PathBuf)>) -> Self {
+        Self::launch(dir, lease_timeout_ms, tls, None)
+    }
+
+    /// `start` with the daemon's log (warnings and above) in `dir/daemon.log`.
+    pub fn start_logged(dir: &Path, lease_timeout_ms: u64) -> Self {
+        Self::launch(dir, lease_timeout_ms, None, Some(dir.join("daemon.log")))
+    }
+
+    fn launch(
+        dir: &Path,
+        lease_timeout_ms: u64,
+        tls: Option<(PathBuf, PathBuf, PathBuf)>,
+        log: Option<PathBuf>,
+    ) -> Self {
         let mut d = Self {
             port: free_port(),
             db: dir.join("study.db"),
             token: dir.join("study.db.token"),
             lease_timeout_ms,
             tls,
+            log,
             child: None,
         };
         d.restart();
         d
+    }
+
+    /// The daemon's log so far (empty unless started with `start_logged`).
+    pub fn log_text(&self) -> String {
+        self.log.as_ref().and_then(|l| std::fs::read_to_string(l).ok()).unwrap_or_default()
     }
 
     pub fn url(&self) -> String {
@@ -115,14 +137,17 @@ impl Daemon {
         if let Some((cert, key, _)) = &self.tls {
             cmd.arg("--tls-cert").arg(cert).arg("--tls-key").arg(key);
         }
-        let child = cmd
-            .arg("--db")
+        cmd.arg("--db")
             .arg(&self.db)
             .args(["--lease-timeout-ms", &self.lease_timeout_ms.to_string()])
             .env("RUST_LOG", "warn")
-            .stdout(Stdio::null())
-            .spawn()
-            .expect("starting brachyfit serve");
+            .stdout(Stdio::null());
+        if let Some(log) = &self.log {
+            let file =
+                std::fs::OpenOptions::new().create(true).append(true).open(log).expect("opening the daemon's log");
+            cmd.stderr(file);
+        }
+        let child = cmd.spawn().expect("starting brachyfit serve");
         self.child = Some(child);
         let until = Instant::now() + Duration::from_secs(30);
         while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
@@ -228,8 +253,14 @@ impl Worker {
     }
 
     pub fn start_with_token(daemon: &Daemon, cache: &Path, name: &str, token: &Path) -> Self {
+        Self::start_with_args(daemon, cache, name, token, &[])
+    }
+
+    /// With further `brachyfit-worker work` arguments.
+    pub fn start_with_args(daemon: &Daemon, cache: &Path, name: &str, token: &Path, args: &[&str]) -> Self {
         let child = Command::new(binary("brachyfit-worker"))
             .args(["work", "--coordinator", &daemon.url(), "--name", name, "--give-up-after", "120"])
+            .args(args)
             .args(daemon.ca_args())
             .arg("--token-file")
             .arg(token)

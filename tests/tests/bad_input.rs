@@ -35,6 +35,13 @@ fn bad_values_create_no_database() {
     fails_with(&["simulate", "--scene", missing, "--out", out], "missing.scene");
     fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x"], "NAME=VALUE");
     fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x=inf"], "finite number");
+    fails_with(
+        &["prepare", "--case", missing, "--out", out, "--resolution", "9"],
+        "--resolution: resolution 9 is outside",
+    );
+    fails_with(&["bench", "accuracy", "--out", out, "--resolutions", "0.1"], "--resolutions: 0.1 is outside");
+    fails_with(&["bench", "accuracy", "--out", out, "--tolerances", "2"], "--tolerances: 2 is not in (0, 1)");
+    fails_with(&["bench", "accuracy", "--out", out, "--case", "patient9"], "no built-in phantom `patient9`");
     fails_with(&["report", "--db", db, "--out", out], "does not exist");
     fails_with(&["report", "--db", db, "--out", out, "--solution", "1-2"], "RUN-GENERATION-INDEX");
     assert!(!std::path::Path::new(out).exists(), "no output folder was created");

@@ -37,6 +37,30 @@ fn submit(d: &Daemon, scratch: &Scratch, def: &str, budget: u64) {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
+/// A Python child that runs `each` (indented Python; `req` is the request) for every
+/// request and then delegates it to the reference child, `brachyfit-worker evaluate`.
+fn delegating_child(scratch: &Scratch, name: &str, dims: usize, each: &str) -> Vec<String> {
+    let script = scratch.path(name);
+    let child = binary("brachyfit-worker").display().to_string();
+    std::fs::write(
+        &script,
+        format!(
+            r#"import json, subprocess, sys, time
+ref = subprocess.Popen([{child:?}, "evaluate", "--problem", "zdt1", "--dims", "{dims}"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+for line in sys.stdin:
+    req = json.loads(line)
+{each}
+    ref.stdin.write(line)
+    ref.stdin.flush()
+    sys.stdout.write(ref.stdout.readline())
+    sys.stdout.flush()
+"#
+        ),
+    )
+    .unwrap();
+    vec!["python3".into(), script.display().to_string()]
+}
+
 #[test]
 fn an_external_child_gives_the_built_in_front() {
     let scratch = Scratch::new("external");
@@ -57,28 +81,8 @@ fn a_crashing_or_hanging_child_fails_tasks_not_the_study() {
     let d = Daemon::start(&scratch.0, 5_000);
     // Crashes when x2 > 0.9, hangs when x3 > 0.95, otherwise evaluates ZDT1 by delegating
     // to the reference child.
-    let script = scratch.path("faulty.py");
-    let child = binary("brachyfit-worker").display().to_string();
-    std::fs::write(
-        &script,
-        format!(
-            r#"import json, subprocess, sys, time
-ref = subprocess.Popen([{child:?}, "evaluate", "--problem", "zdt1", "--dims", "4"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-for line in sys.stdin:
-    req = json.loads(line)
-    if req["params"][1] > 0.9:
-        sys.exit(5)
-    if req["params"][2] > 0.95:
-        time.sleep(60)
-    ref.stdin.write(line)
-    ref.stdin.flush()
-    sys.stdout.write(ref.stdout.readline())
-    sys.stdout.flush()
-"#
-        ),
-    )
-    .unwrap();
-    let command = vec!["python3".into(), script.display().to_string()];
+    let each = "    if req[\"params\"][1] > 0.9:\n        sys.exit(5)\n    if req[\"params\"][2] > 0.95:\n        time.sleep(60)";
+    let command = delegating_child(&scratch, "faulty.py", 4, each);
     submit(&d, &scratch, &definition(command, 4, 0.5), 300);
     let cache = scratch.path("cache");
     let _w: Vec<Worker> = (0..2).map(|i| Worker::start(&d, &cache, &format!("f{i}"))).collect();
@@ -90,4 +94,24 @@ for line in sys.stdin:
     assert!(failed.iter().any(|r| r.contains("exited")), "a crash is recorded with its reason");
     assert!(failed.iter().any(|r| r.contains("timed out")), "a hang is recorded with its reason");
     assert!(rows.iter().filter(|r| r.contains(",ok,")).count() > 200, "the restarted child keeps serving");
+}
+
+/// Workers that lease several slow tasks at once keep every one of them alive while they
+/// work through them: none expires and goes out again to be computed twice.
+#[test]
+fn a_batch_of_slow_tasks_is_held_until_each_is_done() {
+    let scratch = Scratch::new("external-slow-batch");
+    // Leases expire after 600 ms without a heartbeat; a batch of 4 takes 4 x 250 ms.
+    let d = Daemon::start_logged(&scratch.0, 600);
+    let command = delegating_child(&scratch, "slow.py", 4, "    time.sleep(0.25)");
+    submit(&d, &scratch, &definition(command, 4, 10.0), 48);
+    let cache = scratch.path("cache");
+    let _w: Vec<Worker> = (0..2)
+        .map(|i| Worker::start_with_args(&d, &cache, &format!("b{i}"), &d.token, &["--max-tasks", "4"]))
+        .collect();
+    d.wait_finished(Duration::from_secs(120));
+    let log = d.log_text();
+    assert!(!log.contains("leases expired"), "leased tasks expired while they waited their turn:\n{log}");
+    let front = parse_front(&d.export("front", &scratch.0));
+    assert_eq!(bits(&front), bits(&reference_front(Kind::Zdt1, 4, 48, 3)));
 }

@@ -226,8 +226,11 @@ async fn serve(
         // one's acknowledgement: commits are grouped on the coordinator, so the lease's
         // results share fsyncs. All are acknowledged before the next lease.
         let mut submits = tokio::task::JoinSet::new();
+        // Every task of the lease is held from now on, not only the one being evaluated: a
+        // task waiting its turn behind simulations of minutes would otherwise expire, be
+        // leased again elsewhere and be computed twice.
+        in_flight.lock().expect("in-flight list").leases.extend(reply.tasks.iter().map(|t| t.lease_id));
         for task in reply.tasks {
-            in_flight.lock().expect("in-flight list").leases.push(task.lease_id);
             let evaluator = held.problems.get(&task.problem).cloned();
             let params = task.params.clone();
             let start = Instant::now();

@@ -1,5 +1,6 @@
 //! Benchmarks: commands that print measured figures (never timed tests).
 
+pub mod accuracy;
 pub mod coordinator;
 pub mod dice;
 pub mod mesh;
