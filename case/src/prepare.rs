@@ -89,7 +89,7 @@ impl PrepareOptions {
 
 /// The resolutions `with_resolution` accepts, bounds that only keep a request sane: at 0.5
 /// the built-in phantom's bladder already passes through itself after decimation (which
-/// preparing refuses, naming the triangles), and at 2 an evaluation takes 1.8 times the
+/// preparing refuses, naming the triangles), and at 2 an evaluation takes 2.6 times the
 /// default's (`brachyfit bench accuracy`).
 pub const RESOLUTIONS: (f64, f64) = (0.25, 4.0);
 

@@ -75,7 +75,7 @@ pub struct Daemon {
     /// Certificate, key and the CA that verifies them, when serving TLS.
     tls: Option<(PathBuf, PathBuf, PathBuf)>,
     /// Where its log goes, appended across restarts (else the test's own stderr).
-    pub log: Option<PathBuf>,
+    log: Option<PathBuf>,
     child: Option<Child>,
 }
 

@@ -9,6 +9,7 @@
 //! resolutions that includes the discretisation: a coarser mesh is a different organ.
 
 use super::super::report::figure::{FAMILY, PALETTE, error, render};
+use super::{distinct, median};
 use anyhow::{Context, Result, bail};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_case::definition::Case;
@@ -76,10 +77,7 @@ impl Options {
 
     /// The mesh the time-integrated runs use: the resolution nearest the default.
     fn dynamic_resolution(&self) -> f64 {
-        self.resolutions
-            .iter()
-            .copied()
-            .fold(f64::NAN, |b, r| if !((r - 1.0).abs() >= (b - 1.0).abs()) { r } else { b })
+        self.resolutions.iter().copied().min_by(|a, b| (a - 1.0).abs().total_cmp(&(b - 1.0).abs())).unwrap_or(1.0)
     }
 
     fn methods(&self, resolution: f64) -> Vec<Method> {
@@ -110,7 +108,6 @@ impl Method {
     }
 
     fn loading(&self, o: &Options) -> Loading {
-        let newton = NewtonOptions::default();
         match *self {
             Method::QuasiStatic(tolerance) => {
                 let mut s = StaticOptions { wall_clock: o.wall_clock, ..StaticOptions::default() };
@@ -128,7 +125,7 @@ impl Method {
                     step,
                     steps,
                     damping: 0.0,
-                    newton,
+                    newton: NewtonOptions::default(),
                     wall_clock: o.wall_clock,
                 })
             }
@@ -142,7 +139,6 @@ pub struct Row {
     pub setting: String,
     pub resolution: f64,
     pub method: String,
-    pub nodes: usize,
     pub status: String,
     pub succeeded: bool,
     pub dice: [f64; 2],
@@ -236,11 +232,11 @@ fn measure(o: &Options, out: &Path) -> Result<Bench> {
     let settings = settings(made.truth);
     let finest = *resolutions.last().expect("checked");
     let tightest = o.tolerances.iter().copied().fold(f64::INFINITY, f64::min);
-    let reference = (finest, Method::QuasiStatic(tightest).name());
+    let reference_method = Method::QuasiStatic(tightest);
+    let reference = (finest, reference_method.name());
     let mut rows = Vec::new();
     let limits = Limits { iterations: o.iterations, wall_clock: o.wall_clock, threads: 1 };
     for (r, bundle) in bundles {
-        let nodes = bundle.scene.bodies.iter().map(|b| b.mesh.nodes.len()).sum();
         let methods = o.methods(r);
         let evaluation = Evaluation::new(bundle, limits).map_err(|e| anyhow::anyhow!("{e}"))?;
         let b = &evaluation.bundle;
@@ -254,7 +250,6 @@ fn measure(o: &Options, out: &Path) -> Result<Bench> {
                     setting: setting.clone(),
                     resolution: r,
                     method: m.name(),
-                    nodes,
                     status: outcome.status.to_string(),
                     succeeded,
                     dice,
@@ -262,7 +257,7 @@ fn measure(o: &Options, out: &Path) -> Result<Bench> {
                     steps: outcome.steps,
                     seconds: outcome.seconds,
                     error: None,
-                    reference: r == reference.0 && m.name() == reference.1,
+                    reference: r == finest && *m == reference_method,
                 };
                 eprintln!(
                     "  {setting:<24} {r:<4} {:<30} {:<40} Dice {:.4} {:.4}  {:.1} s",
@@ -297,16 +292,15 @@ fn errors(rows: &mut [Row]) {
 
 fn csv(rows: &[Row]) -> String {
     let mut s = String::from(
-        "setting,resolution,method,nodes,status,succeeded,dice_vagina_uterus,dice_bladder,iterations,steps,seconds,dice_error,reference\n",
+        "setting,resolution,method,status,succeeded,dice_vagina_uterus,dice_bladder,iterations,steps,seconds,dice_error,reference\n",
     );
     for r in rows {
         let _ = writeln!(
             s,
-            "\"{}\",{},\"{}\",{},\"{}\",{},{},{},{},{},{:.3},{},{}",
+            "\"{}\",{},\"{}\",\"{}\",{},{},{},{},{},{:.3},{},{}",
             r.setting,
             r.resolution,
             r.method,
-            r.nodes,
             r.status.replace('"', "'"),
             r.succeeded,
             r.dice[0],
@@ -334,25 +328,19 @@ pub struct Summary {
 }
 
 pub fn summary(rows: &[Row]) -> Vec<Summary> {
-    let mut keys: Vec<(f64, String)> = Vec::new();
-    for r in rows {
-        if !keys.iter().any(|(a, b)| *a == r.resolution && *b == r.method) {
-            keys.push((r.resolution, r.method.clone()));
-        }
-    }
-    keys.into_iter()
+    distinct(rows.iter().map(|r| (r.resolution, r.method.clone())))
+        .into_iter()
         .map(|(resolution, method)| {
             let of: Vec<&Row> = rows.iter().filter(|r| r.resolution == resolution && r.method == method).collect();
             let mut errs: Vec<f64> = of.iter().filter(|r| r.succeeded).filter_map(|r| r.error).collect();
-            errs.sort_by(f64::total_cmp);
-            let seconds: Vec<f64> = of.iter().map(|r| r.seconds).collect();
+            let mut seconds: Vec<f64> = of.iter().map(|r| r.seconds).collect();
             Summary {
                 resolution,
                 method,
                 runs: of.len(),
                 failures: of.iter().filter(|r| !r.succeeded).count(),
-                median_seconds: median(seconds).unwrap_or(f64::NAN),
-                median_error: median(errs.clone()),
+                median_seconds: median(&mut seconds).unwrap_or(f64::NAN),
+                median_error: median(&mut errs),
                 max_error: errs.last().copied(),
             }
         })
@@ -387,15 +375,6 @@ pub fn table(b: &Bench) -> String {
     t
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
-}
-
 const SIZE: (u32, u32) = (1000, 700);
 /// Errors below this are drawn on it: a voxel of a 100 cm^3 organ is 1e-5 of its Dice.
 const FLOOR: f64 = 1e-4;
@@ -406,16 +385,10 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, case: &str, b: &Bench
     let secs = rows.iter().map(|r| r.seconds.max(1e-3));
     let (lo, hi) = secs.fold((f64::INFINITY, 0.0f64), |(a, c), s| (a.min(s), c.max(s)));
     let (lo, hi) = if lo <= hi { (lo / 1.5, hi * 1.5) } else { (0.1, 100.0) };
-    let mut methods: Vec<String> = Vec::new();
-    let mut resolutions: Vec<f64> = Vec::new();
-    for r in &b.rows {
-        if !methods.contains(&r.method) {
-            methods.push(r.method.clone());
-        }
-        if !resolutions.contains(&r.resolution) {
-            resolutions.push(r.resolution);
-        }
-    }
+    let methods = distinct(b.rows.iter().map(|r| r.method.clone()));
+    let resolutions = distinct(b.rows.iter().map(|r| r.resolution));
+    // A dot's radius grows with the mesh's resolution (its rank among those run).
+    let radius = |k: usize| 4 + 3 * k as i32;
     let mut chart = ChartBuilder::on(root)
         .caption(
             format!(
@@ -445,8 +418,8 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, case: &str, b: &Bench
         chart
             .draw_series(of(true).map(|r| {
                 let p = at(r);
-                let shape = resolutions.iter().position(|x| *x == r.resolution).unwrap_or(0);
-                EmptyElement::at(p) + Circle::new((0, 0), 4 + 3 * shape as i32, col.filled())
+                let rank = resolutions.iter().position(|x| *x == r.resolution).unwrap_or(0);
+                EmptyElement::at(p) + Circle::new((0, 0), radius(rank), col.filled())
             }))
             .map_err(error)?
             .label(m.clone())
@@ -458,7 +431,8 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, case: &str, b: &Bench
         .map_err(error)?
         .label("x: failed (its Dice at the end)")
         .legend(|(x, y)| Cross::new((x + 10, y), 6, BLACK.stroke_width(3)));
-    let sizes: Vec<String> = resolutions.iter().enumerate().map(|(k, r)| format!("{r}: {} px", 8 + 6 * k)).collect();
+    let sizes: Vec<String> =
+        resolutions.iter().enumerate().map(|(k, r)| format!("{r}: {} px", 2 * radius(k))).collect();
     chart
         .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())
         .map_err(error)?
@@ -484,7 +458,6 @@ mod tests {
             setting: setting.into(),
             resolution,
             method: method.into(),
-            nodes: 0,
             status: String::new(),
             succeeded: ok,
             dice,

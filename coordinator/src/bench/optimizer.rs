@@ -68,10 +68,9 @@ pub fn optimise(problem: &Benchmark, config: Config, seed: u64) -> Result<(Mamal
     Ok((opt, front))
 }
 
+/// Over the seeds, of which there is at least one.
 fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    super::median(v).unwrap_or(f64::NAN)
 }
 
 /// Writes `f1,f2` rows through a temporary file, so an interrupted run leaves no torn file.
