@@ -8,7 +8,13 @@
 //! tiers (an unreachable bladder volume is nearer to a usable setting than a solve that did
 //! not converge, which is nearer than a padding that could not be swept in, than tangled
 //! or inverted tissue, than a divergence), graded within each tier by the failure's own
-//! magnitude: `tier + m / (1 + m)`, so tiers never overlap.
+//! magnitude: `tier + m / (1 + m)`, so tiers never overlap. A loading that did not converge
+//! is graded by two measures, each given half the tier: its residual, and the share of the
+//! bladder's fill it did not reach. The residual alone was flat: a crawl stopped by the
+//! budget ends near a relative residual of 1 however far it got (the first three such
+//! evaluations of a `consistent` run graded 1.858-1.879, with their bladders at 31, 248 and
+//! 70 cm^3 on the way to 26, 475 and 104), while how much of the fill was reached tells a
+//! bladder stuck halfway from one that reached its volume and missed only the force balance.
 //!
 //! Everything the objectives depend on is deterministic; only the timings differ between
 //! machines. A wall-clock timeout is not a result (where it stops depends on the machine),
@@ -51,6 +57,8 @@ pub struct Evaluation {
     surfaces: [distance::Target; 2],
     statics: StaticOptions,
     sweeping: SweepOptions,
+    /// The bladder's lumen volume in the scene (cm^3), where every fill starts.
+    start_fill: f64,
 }
 
 /// What one evaluation found.
@@ -102,8 +110,14 @@ impl Evaluation {
         let threads = limits.threads.max(1);
         let mut statics = StaticOptions { wall_clock: limits.wall_clock, threads, ..StaticOptions::default() };
         statics.newton.budget = Some(limits.iterations);
+        // One Newton solve may spend the whole budget. With the solver's default cap of 400
+        // below a budget of 600, a crawl at the full load was cut at 400, then restarted from
+        // the start at half the load with 200 left, and failed; let run on, the same
+        // evaluation converged in 413 (`consistent`, 200/-300/100 N, 400 cm^3).
+        statics.newton.max_iterations = limits.iterations;
         let sweeping = SweepOptions { wall_clock: limits.wall_clock, threads, ..SweepOptions::default() };
-        Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping })
+        let start_fill = bundle.scene.bodies.get(1).map_or(0.0, |b| b.mesh.lumen_volume() / 1e3);
+        Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping, start_fill })
     }
 
     /// Simulates and scores `p`; an `Err` is an evaluation with no result (a scene the
@@ -120,7 +134,7 @@ impl Evaluation {
         let (dice, rms) = self.score(&out.positions);
         Ok(Scored {
             params: *p,
-            violation: violation(&out.status, out.stage),
+            violation: violation(&out.status, out.stage, fill_missed(self.start_fill, p.bladder_volume, out.bladder_volume)),
             status: out.status,
             stage: out.stage,
             dice,
@@ -153,16 +167,28 @@ impl Evaluation {
     }
 }
 
-/// The graded violation of a simulation's end (module comment).
-pub fn violation(status: &Status, stage: Stage) -> f64 {
-    let graded = |tier: f64, m: f64| if m.is_finite() { tier + m.max(0.0) / (1.0 + m.max(0.0)) } else { tier + 1.0 };
+/// The share of the bladder's fill, from `start` to `target` (cm^3), that `reached` missed:
+/// 0 at the target, 1 at the start or further away (and where no volume was reached).
+pub fn fill_missed(start: f64, target: f64, reached: f64) -> f64 {
+    let share = (reached - target).abs() / (target - start).abs().max(1.0);
+    if share.is_finite() { share.min(1.0) } else { 1.0 }
+}
+
+/// The graded violation of a simulation's end (module comment); `fill_missed` as
+/// `fill_missed` gives it, read only for a loading that did not converge.
+pub fn violation(status: &Status, stage: Stage, fill_missed: f64) -> f64 {
+    let share = |m: f64| if m.is_finite() { m.max(0.0) / (1.0 + m.max(0.0)) } else { 1.0 };
+    let graded = |tier: f64, m: f64| tier + share(m);
     match *status {
         Status::Converged { .. } => 0.0,
         // The bladder's volume short by `shortfall` mm^3: in cm^3.
         Status::Infeasible { shortfall } => graded(0.0, shortfall / 1e3),
-        // The residual in decades above the tolerance the solve was asked for.
+        // The residual in decades above the tolerance the solve was asked for, and the
+        // fill not reached; half the tier each, and below the next tier even where both
+        // are whole (a tier's grade stays below 1).
         Status::NotConverged { residual } if stage == Stage::Loading => {
-            graded(1.0, (residual / brachyfit_fem::newton::NewtonOptions::default().tolerance).log10())
+            let decades = (residual / brachyfit_fem::newton::NewtonOptions::default().tolerance).log10();
+            1.0 + 0.5 * share(decades) + 0.499 * fill_missed.clamp(0.0, 1.0)
         }
         // The share of the padding's path not reached.
         Status::NotConverged { residual } => graded(2.0, residual),
@@ -278,15 +304,18 @@ mod tests {
 
     #[test]
     fn tiers_order_failures_and_grade_within_each() {
-        let loading = |s: Status| violation(&s, Stage::Loading);
+        let loading = |s: Status| violation(&s, Stage::Loading, 0.0);
         let order = [
             loading(Status::Converged { residual: 1e-7 }),
             loading(Status::Infeasible { shortfall: 10.0 }),
             loading(Status::Infeasible { shortfall: 1e5 }),
             loading(Status::NotConverged { residual: 1e-5 }),
             loading(Status::NotConverged { residual: 1e-2 }),
-            violation(&Status::NotConverged { residual: 0.1 }, Stage::Padding),
-            violation(&Status::NotConverged { residual: 0.9 }, Stage::Padding),
+            violation(&Status::NotConverged { residual: 1e-2 }, Stage::Loading, 0.5),
+            violation(&Status::NotConverged { residual: 1.0 }, Stage::Loading, 0.5),
+            violation(&Status::NotConverged { residual: f64::INFINITY }, Stage::Loading, 1.0),
+            violation(&Status::NotConverged { residual: 0.1 }, Stage::Padding, 0.0),
+            violation(&Status::NotConverged { residual: 0.9 }, Stage::Padding, 0.0),
             loading(Status::Interpenetration { crossings: 3 }),
             loading(Status::InvertedElements { count: 500, min_volume_ratio: -0.1 }),
             loading(Status::Diverged { displacement: 1e3 }),
@@ -297,5 +326,17 @@ mod tests {
             assert!(w[0] < w[1], "{order:?}");
         }
         assert!(order.iter().all(|v| v.is_finite() && *v <= 5.0));
+    }
+
+    #[test]
+    fn the_fill_missed_is_a_share_of_the_way_from_the_start_volume() {
+        assert_eq!(fill_missed(44.0, 400.0, 400.0), 0.0);
+        assert!((fill_missed(44.0, 400.0, 222.0) - 0.5).abs() < 1e-12);
+        assert_eq!(fill_missed(44.0, 400.0, 44.0), 1.0);
+        // Emptied instead of filled, or not reached at all (a padding failure's NaN).
+        assert_eq!(fill_missed(44.0, 400.0, 30.0), 1.0);
+        assert_eq!(fill_missed(44.0, 400.0, f64::NAN), 1.0);
+        // A target at the start volume: the miss in cm^3, whole from 1 cm^3 on.
+        assert!((fill_missed(44.0, 44.0, 44.25) - 0.25).abs() < 1e-12);
     }
 }
