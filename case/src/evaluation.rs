@@ -134,7 +134,11 @@ impl Evaluation {
         let (dice, rms) = self.score(&out.positions);
         Ok(Scored {
             params: *p,
-            violation: violation(&out.status, out.stage, fill_missed(self.start_fill, p.bladder_volume, out.bladder_volume)),
+            violation: violation(
+                &out.status,
+                out.stage,
+                fill_missed(self.start_fill, p.bladder_volume, out.bladder_volume),
+            ),
             status: out.status,
             stage: out.stage,
             dice,
@@ -174,8 +178,8 @@ pub fn fill_missed(start: f64, target: f64, reached: f64) -> f64 {
     if share.is_finite() { share.min(1.0) } else { 1.0 }
 }
 
-/// The graded violation of a simulation's end (module comment); `fill_missed` as
-/// `fill_missed` gives it, read only for a loading that did not converge.
+/// The graded violation of a simulation's end (module comment). `fill_missed`, as the
+/// function of that name computes it, counts only for a loading that did not converge.
 pub fn violation(status: &Status, stage: Stage, fill_missed: f64) -> f64 {
     let share = |m: f64| if m.is_finite() { m.max(0.0) / (1.0 + m.max(0.0)) } else { 1.0 };
     let graded = |tier: f64, m: f64| tier + share(m);
