@@ -23,7 +23,7 @@
 use crate::bundle::Bundle;
 use crate::distance;
 use crate::isosurface::{IsoOptions, extract};
-use crate::simulate::{Outcome, Params, Stage, simulate};
+use crate::simulate::{Outcome, Params, Stage, scene_fill, simulate};
 use crate::surface::{TriSurface, outer_wall};
 use crate::voxelize::voxelize;
 use brachyfit_fem::statics::StaticOptions;
@@ -57,8 +57,6 @@ pub struct Evaluation {
     surfaces: [distance::Target; 2],
     statics: StaticOptions,
     sweeping: SweepOptions,
-    /// The bladder's lumen volume in the scene (cm^3), where every fill starts.
-    start_fill: f64,
 }
 
 /// What one evaluation found.
@@ -116,8 +114,7 @@ impl Evaluation {
         // evaluation converged in 413 (`consistent`, 200/-300/100 N, 400 cm^3).
         statics.newton.max_iterations = limits.iterations;
         let sweeping = SweepOptions { wall_clock: limits.wall_clock, threads, ..SweepOptions::default() };
-        let start_fill = bundle.scene.bodies.get(1).map_or(0.0, |b| b.mesh.lumen_volume() / 1e3);
-        Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping, start_fill })
+        Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping })
     }
 
     /// Simulates and scores `p`; an `Err` is an evaluation with no result (a scene the
@@ -137,7 +134,7 @@ impl Evaluation {
             violation: violation(
                 &out.status,
                 out.stage,
-                fill_missed(self.start_fill, p.bladder_volume, out.bladder_volume),
+                fill_missed(scene_fill(&b.scene), p.bladder_volume, out.bladder_volume),
             ),
             status: out.status,
             stage: out.stage,

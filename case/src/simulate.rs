@@ -67,7 +67,7 @@ impl Params {
     /// 0.3-0.4 N/mm^2): 0.1 for the vagina-uterus, 0.3 for the bladder; and the bladder
     /// held at the volume it has in `scene` (cm^3).
     pub fn defaults(scene: &Scene) -> Params {
-        let volume = scene.bodies.get(1).map_or(0.0, |b| b.mesh.lumen_volume() / 1e3);
+        let volume = scene_fill(scene);
         Params {
             force: [0.0; 3],
             vagina_uterus_modulus: 0.1,
@@ -113,6 +113,11 @@ pub struct Outcome {
     /// Load increments (quasi-static) or time steps taken (`Loading::Dynamic`).
     pub steps: usize,
     pub seconds: f64,
+}
+
+/// The bladder's lumen volume as `scene` holds it (cm^3): where every fill starts.
+pub fn scene_fill(scene: &Scene) -> f64 {
+    scene.bodies.get(1).map_or(0.0, |b| b.mesh.lumen_volume() / 1e3)
 }
 
 /// Sets `scene`'s materials, loads and lumen target from `p`.
