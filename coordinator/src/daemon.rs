@@ -51,6 +51,18 @@ pub async fn channel(coordinator: &str, ca_file: Option<&Path>) -> Result<Channe
     endpoint.connect().await.with_context(|| format!("connecting to {coordinator}"))
 }
 
+/// `brachyfit health`: the coordinator's overall serving status, an error unless serving.
+pub async fn health(coordinator: &str, ca_file: Option<&Path>) -> Result<&'static str> {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    let mut client = tonic_health::pb::health_client::HealthClient::new(channel(coordinator, ca_file).await?);
+    let request = tonic::Request::new(tonic_health::pb::HealthCheckRequest { service: String::new() });
+    let status = client.check(request).await.with_context(|| format!("health check of {coordinator}"))?;
+    match status.into_inner().status() {
+        ServingStatus::Serving => Ok("serving"),
+        other => bail!("{coordinator} is not serving: {}", other.as_str_name()),
+    }
+}
+
 /// The token file used when none is named: beside the database.
 pub fn default_token_file(db: &Path) -> PathBuf {
     let mut name = db.file_name().map(|n| n.to_os_string()).unwrap_or_default();

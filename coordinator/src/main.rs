@@ -84,6 +84,15 @@ enum Command {
         #[command(flatten)]
         remote: Remote,
     },
+    /// Whether a coordinator is up and serving (the gRPC health service, which needs no
+    /// token): prints `serving` and exits 0, or names what failed and exits 1. For health
+    /// checks (the compose file's, a load balancer's).
+    Health {
+        #[arg(long, env = "BRACHYFIT_COORDINATOR", default_value = "http://127.0.0.1:7070")]
+        coordinator: String,
+        #[arg(long, env = "BRACHYFIT_CA_FILE")]
+        ca_file: Option<PathBuf>,
+    },
     /// Write a built-in synthetic patient as a case folder (docs/case.md).
     Phantom {
         /// patient1-venezia, patient1-utrecht, patient2-venezia or consistent.
@@ -650,6 +659,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Status { remote } => {
             let status = runtime()?.block_on(daemon::status(&remote.get()))?;
             daemon::print_status(&status);
+            Ok(())
+        }
+        Command::Health { coordinator, ca_file } => {
+            let status = runtime()?.block_on(daemon::health(&coordinator, ca_file.as_deref()))?;
+            println!("{status}");
             Ok(())
         }
         Command::Phantom { case, out } => {

@@ -1,5 +1,8 @@
 //! The gRPC face of the dispatcher: the `Work` service workers call and the `Admin`
 //! service operators call, both behind a bearer token, plus the server that hosts them.
+//! The standard `grpc.health.v1.Health` service answers without the token, so that a
+//! container engine, a load balancer or a systemd watchdog can probe the daemon without
+//! holding its secret.
 
 use std::net::SocketAddr;
 use std::pin::Pin;
@@ -319,11 +322,20 @@ pub async fn serve(
     };
     info!(%addr, "coordinator listening");
     let check = token.interceptor();
-    let mut builder = tonic::transport::Server::builder();
+    // Serving as soon as it listens: the dispatcher was loaded from the store before.
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<WorkServer<Shared>>().await;
+    health.set_serving::<AdminServer<Shared>>().await;
+    // Pings drop the connections of workers that vanished without a goodbye (a host lost,
+    // a partition), whose streams would otherwise be held open.
+    let mut builder = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(Duration::from_secs(10)))
+        .http2_keepalive_timeout(Some(Duration::from_secs(10)));
     if let Some(tls) = tls {
         builder = builder.tls_config(tls).context("TLS configuration")?;
     }
     let result = builder
+        .add_service(health_service)
         .add_service(WorkServer::with_interceptor(shared.clone(), check.clone()))
         .add_service(
             // A study may bring its scene bundle, megabytes in one message.

@@ -164,12 +164,13 @@ impl Daemon {
         }
     }
 
+    /// What talks to it: its address, token and CA.
+    pub fn remote(&self) -> Remote {
+        Remote { url: self.url(), token: self.token.clone(), ca_args: self.ca_args() }
+    }
+
     pub fn cli(&self, args: &[&str]) -> Output {
-        let mut all: Vec<String> = args.iter().map(|s| s.to_string()).collect();
-        all.extend(["--coordinator".into(), self.url(), "--token-file".into(), self.token.display().to_string()]);
-        all.extend(self.ca_args());
-        let refs: Vec<&str> = all.iter().map(String::as_str).collect();
-        run("brachyfit", &refs)
+        self.remote().cli(args)
     }
 
     /// `brachyfit export` of run 1 into `dir`: the CSV's text.
@@ -193,8 +194,38 @@ impl Daemon {
         std::fs::read_to_string(&out_file).unwrap_or_else(|e| panic!("{}: {e}", out_file.display()))
     }
 
+    pub fn progress(&self) -> Option<u64> {
+        self.remote().progress()
+    }
+
+    pub fn wait_progress(&self, evaluations: u64, limit: Duration) -> u64 {
+        self.remote().wait_progress(evaluations, limit)
+    }
+
+    pub fn wait_finished(&self, limit: Duration) {
+        self.remote().wait_finished(limit)
+    }
+}
+
+/// A coordinator as a client reaches it: wherever it runs (a process of the test's, a
+/// container), the `brachyfit` commands that talk to it.
+pub struct Remote {
+    pub url: String,
+    pub token: PathBuf,
+    pub ca_args: Vec<String>,
+}
+
+impl Remote {
+    pub fn cli(&self, args: &[&str]) -> Output {
+        let mut all: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        all.extend(["--coordinator".into(), self.url.clone(), "--token-file".into(), self.token.display().to_string()]);
+        all.extend(self.ca_args.iter().cloned());
+        let refs: Vec<&str> = all.iter().map(String::as_str).collect();
+        run("brachyfit", &refs)
+    }
+
     /// Evaluations recorded so far over all runs, from `brachyfit status` (`None` while the
-    /// daemon does not answer).
+    /// coordinator does not answer).
     pub fn progress(&self) -> Option<u64> {
         let out = self.cli(&["status"]);
         if !out.status.success() {

@@ -161,3 +161,26 @@ fn leases_and_results_are_fenced() {
     std::io::Read::read_to_string(w.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
     assert!(stderr.contains("token"), "{stderr}");
 }
+
+/// The health service is the one call that needs no token (container engines and load
+/// balancers probe it without the secret); it says nothing about runs.
+#[test]
+fn health_answers_without_the_token_and_a_dead_address_fails() {
+    let scratch = Scratch::new("health");
+    let mut d = Daemon::start(&scratch.0, 1_000);
+    let out = brachyfit_tests::run("brachyfit", &["health", "--coordinator", &d.url()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "serving");
+    let wrong = scratch.path("wrong.token");
+    std::fs::write(&wrong, "not-the-token").unwrap();
+    let status = brachyfit_tests::run(
+        "brachyfit",
+        &["status", "--coordinator", &d.url(), "--token-file", wrong.to_str().unwrap()],
+    );
+    assert!(!status.status.success(), "status with a wrong token is refused, health or not");
+    d.kill();
+    let out = brachyfit_tests::run("brachyfit", &["health", "--coordinator", &d.url()]);
+    assert!(!out.status.success(), "a stopped coordinator is not healthy");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("error:") && err.contains(&d.url()), "{err}");
+}

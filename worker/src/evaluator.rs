@@ -33,8 +33,13 @@ impl Evaluator for BenchmarkEvaluator {
     }
 }
 
-/// The evaluator a problem definition calls for; a placement needs its scene bundle.
-pub fn for_problem(spec: &ProblemSpec, scene: Option<Bundle>) -> Result<Box<dyn Evaluator>, ProblemError> {
+/// The evaluator a problem definition calls for; a placement needs its scene bundle and
+/// solves on `threads` threads (any number gives the same bits).
+pub fn for_problem(
+    spec: &ProblemSpec,
+    scene: Option<Bundle>,
+    threads: usize,
+) -> Result<Box<dyn Evaluator>, ProblemError> {
     match spec {
         ProblemSpec::Placement { iterations, timeout_seconds, .. } => {
             spec.space()?;
@@ -42,8 +47,7 @@ pub fn for_problem(spec: &ProblemSpec, scene: Option<Bundle>) -> Result<Box<dyn 
             let limits = brachyfit_case::evaluation::Limits {
                 iterations: *iterations,
                 wall_clock: Duration::from_secs_f64(*timeout_seconds),
-                // A worker is one process per core.
-                threads: 1,
+                threads: threads.max(1),
             };
             Ok(Box::new(Placement::new(bundle, limits).map_err(ProblemError::Placement)?))
         }
@@ -62,7 +66,7 @@ mod tests {
 
     #[test]
     fn benchmark_evaluator() {
-        let e = for_problem(&ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 }, None).unwrap();
+        let e = for_problem(&ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 }, None, 1).unwrap();
         assert_eq!(
             e.evaluate(&[0.25, 0.0, 0.0]).unwrap(),
             Evaluated { objectives: vec![0.25, 0.5], violation: 0.0, details: None }

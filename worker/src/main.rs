@@ -51,6 +51,10 @@ enum Command {
         /// CA certificate (PEM) to verify a TLS coordinator (`https://` addresses).
         #[arg(long, env = "BRACHYFIT_CA_FILE")]
         ca_file: Option<PathBuf>,
+        /// Threads for one simulation (any number gives the same bits): 1 with a worker per
+        /// core; a Slurm task's CPUs (`SLURM_CPUS_PER_TASK`) with one worker per task.
+        #[arg(long, env = "BRACHYFIT_THREADS", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+        threads: u64,
     },
     /// Evaluate a benchmark problem on JSON lines from standard input.
     Evaluate {
@@ -89,8 +93,8 @@ fn answer(problem: &Benchmark, line: &str) -> Value {
 fn main() -> ExitCode {
     let (problem, dims) = match Cli::parse().command {
         Command::Evaluate { problem, dims } => (problem, dims),
-        Command::Work { coordinator, token_file, name, cache, max_tasks, give_up_after, ca_file } => {
-            return work(Work { coordinator, token_file, name, cache, max_tasks, give_up_after, ca_file });
+        Command::Work { coordinator, token_file, name, cache, max_tasks, give_up_after, ca_file, threads } => {
+            return work(Work { coordinator, token_file, name, cache, max_tasks, give_up_after, ca_file, threads });
         }
     };
     let problem = match Benchmark::new(problem, dims) {
@@ -129,10 +133,11 @@ struct Work {
     max_tasks: u32,
     give_up_after: u64,
     ca_file: Option<PathBuf>,
+    threads: u64,
 }
 
 fn work(w: Work) -> ExitCode {
-    let Work { coordinator, token_file, name, cache, max_tasks, give_up_after, ca_file } = w;
+    let Work { coordinator, token_file, name, cache, max_tasks, give_up_after, ca_file, threads } = w;
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -170,6 +175,7 @@ fn work(w: Work) -> ExitCode {
         give_up_after: Duration::from_secs(give_up_after),
         max_backoff: Duration::from_secs(30),
         ca,
+        threads: threads as usize,
     };
     let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
         Ok(r) => r,

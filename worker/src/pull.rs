@@ -33,6 +33,9 @@ pub struct Settings {
     pub max_backoff: Duration,
     /// CA certificate (PEM) to verify a TLS coordinator.
     pub ca: Option<Vec<u8>>,
+    /// Threads for one evaluation: a worker per core at 1, or one per node or Slurm task
+    /// using all of its CPUs.
+    pub threads: usize,
 }
 
 type Auth = Box<dyn Fn(Request<()>) -> Result<Request<()>, Status> + Send + Sync>;
@@ -82,7 +85,8 @@ pub async fn run(settings: Settings, stop: impl std::future::Future<Output = ()>
     std::fs::create_dir_all(&settings.cache)
         .with_context(|| format!("creating problem cache {}", settings.cache.display()))?;
     let mut backoff = Duration::from_millis(100);
-    let mut unreachable_since: Option<Instant> = None;
+    // Tokio's clock, which a test can pause and advance.
+    let mut unreachable_since: Option<tokio::time::Instant> = None;
     let in_flight: Arc<Mutex<InFlight>> = Arc::new(Mutex::new(InFlight::default()));
     loop {
         let session = session(&settings, &mut held, in_flight.clone());
@@ -102,7 +106,7 @@ pub async fn run(settings: Settings, stop: impl std::future::Future<Output = ()>
                     backoff = Duration::from_millis(100);
                     unreachable_since = None;
                 }
-                let since = *unreachable_since.get_or_insert_with(Instant::now);
+                let since = *unreachable_since.get_or_insert_with(tokio::time::Instant::now);
                 if since.elapsed() > settings.give_up_after {
                     bail!("coordinator unreachable for {:?}, giving up: {e:#}", since.elapsed());
                 }
@@ -127,7 +131,13 @@ async fn connect(settings: &Settings) -> Result<Client> {
     let channel = Endpoint::from_shared(settings.coordinator.clone())
         .with_context(|| format!("coordinator address {}", settings.coordinator))?
         .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true);
+        .tcp_nodelay(true)
+        // A connection cut without a reset (a network partition, a NAT or firewall that
+        // forgets it, the coordinator's host gone) would leave every call hanging on it
+        // for good: HTTP/2 pings find it dead within 20 s, and the session reconnects.
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(10))
+        .keep_alive_while_idle(true);
     let channel = match &settings.ca {
         Some(pem) => channel
             .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))
@@ -207,7 +217,8 @@ async fn serve(
                     None => None,
                 };
                 // Preparing a scene's targets takes a second or so: off the runtime's threads.
-                let evaluator = tokio::task::spawn_blocking(move || evaluator::for_problem(&spec, scene))
+                let threads = settings.threads;
+                let evaluator = tokio::task::spawn_blocking(move || evaluator::for_problem(&spec, scene, threads))
                     .await
                     .map_err(|e| SessionEnd::Fatal(anyhow!("preparing the evaluator panicked: {e}")))?
                     .map_err(|e| SessionEnd::Fatal(e.into()))?;
@@ -358,5 +369,37 @@ async fn release_in_flight(settings: &Settings, in_flight: &Arc<Mutex<InFlight>>
         let _ =
             tokio::time::timeout(Duration::from_secs(5), client.release(ReleaseRequest { worker_id, lease_ids: ids }))
                 .await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// While a coordinator restarts, a worker keeps trying for `give_up_after` (ten minutes
+    /// by default; here five, on tokio's paused clock), at most `max_backoff` apart, so it
+    /// is back within that of the coordinator's return; then it gives up.
+    #[tokio::test(start_paused = true)]
+    async fn an_unreachable_coordinator_is_retried_with_capped_backoff_until_the_limit() {
+        let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let cache = std::env::temp_dir().join(format!("brachyfit-backoff-{}", std::process::id()));
+        let settings = Settings {
+            coordinator: format!("http://127.0.0.1:{closed}"),
+            token: "token".into(),
+            name: "probe".into(),
+            cache: cache.clone(),
+            max_tasks: 1,
+            give_up_after: Duration::from_secs(300),
+            max_backoff: Duration::from_secs(30),
+            ca: None,
+            threads: 1,
+        };
+        let started = tokio::time::Instant::now();
+        let error = run(settings, std::future::pending()).await.unwrap_err();
+        let waited = started.elapsed();
+        let _ = std::fs::remove_dir_all(&cache);
+        assert!(format!("{error:#}").contains("giving up"), "{error:#}");
+        // Doubling without the cap would pass 300 s only at 409 s (0.1 s times 2^12).
+        assert!(waited >= Duration::from_secs(300) && waited <= Duration::from_secs(340), "gave up after {waited:?}");
     }
 }

@@ -1,0 +1,269 @@
+//! The shipped Dockerfile and compose file (`deploy/docker/`) on this machine's Docker
+//! engine: the image built from the Dockerfile unchanged, one coordinator and three
+//! workers brought up on the compose file's private network, a seeded study run through
+//! a killed worker, a worker cut off from the network for longer than a lease, and the
+//! coordinator's container restarted; the study ends on the front of an uninterrupted run
+//! with every evaluation recorded once. No registry is reachable here, so the base image
+//! the Dockerfile names is made first from Debian's packages (debootstrap, then
+//! `docker import`), unless the engine has it. Everything the test created (containers,
+//! network, volume, images) is removed at the end, and checked to be gone.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use brachyfit_common::benchmark::Kind;
+use brachyfit_tests::{Remote, Scratch, binary, bits, free_port, parse_front, reference_front};
+
+const BUDGET: u64 = 20_000;
+const SEED: u64 = 13;
+const BASE: &str = "debian:bookworm-slim";
+const LEASE_MS: u64 = 3_000;
+
+fn repository() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
+}
+
+fn checked(out: Output, what: &str) -> String {
+    assert!(
+        out.status.success(),
+        "{what}: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+fn docker(args: &[&str]) -> Output {
+    Command::new("docker").args(args).stdin(Stdio::null()).output().expect("running docker")
+}
+
+/// What one test brought up, torn down on drop if the test did not get to it.
+struct Deployment {
+    project: String,
+    image: String,
+    port: u16,
+    /// Whether the base image was made here (and so is removed here).
+    made_base: bool,
+    down: bool,
+}
+
+impl Deployment {
+    fn compose(&self, args: &[&str]) -> Output {
+        Command::new("docker-compose")
+            .args(["-p", &self.project, "-f"])
+            .arg(repository().join("deploy/docker/compose.yaml"))
+            .args(args)
+            .env("BRACHYFIT_IMAGE", &self.image)
+            .env("BRACHYFIT_PORT", self.port.to_string())
+            .env("BRACHYFIT_LEASE_TIMEOUT_MS", LEASE_MS.to_string())
+            .stdin(Stdio::null())
+            .output()
+            .expect("running docker-compose")
+    }
+
+    fn containers(&self, service: &str) -> Vec<String> {
+        let ids = checked(self.compose(&["ps", "-q", service]), "docker-compose ps");
+        ids.lines().map(str::to_string).collect()
+    }
+
+    /// Everything of the compose project's still known to the engine.
+    fn leftovers(&self) -> Vec<String> {
+        let label = format!("label=com.docker.compose.project={}", self.project);
+        let mut left = Vec::new();
+        for kind in [["ps", "-a"], ["network", "ls"], ["volume", "ls"]] {
+            let out = docker(&[kind[0], kind[1], "-q", "--filter", &label]);
+            left.extend(String::from_utf8_lossy(&out.stdout).lines().map(|l| format!("{} {l}", kind[0])));
+        }
+        for image in [Some(self.image.as_str()), self.made_base.then_some(BASE)].into_iter().flatten() {
+            if docker(&["image", "inspect", image]).status.success() {
+                left.push(format!("image {image}"));
+            }
+        }
+        left
+    }
+
+    fn tear_down(&mut self) {
+        if self.down {
+            return;
+        }
+        self.down = true;
+        let _ = self.compose(&["down", "--volumes", "--remove-orphans", "--timeout", "10"]);
+        let _ = docker(&["rmi", "--force", &self.image]);
+        if self.made_base {
+            let _ = docker(&["rmi", BASE]);
+        }
+    }
+}
+
+impl Drop for Deployment {
+    fn drop(&mut self) {
+        self.tear_down();
+    }
+}
+
+/// The Dockerfile's base, from Debian's packages: a minimal root made by debootstrap and
+/// imported under the name the Dockerfile gives. Returns whether it was made here.
+fn make_base(scratch: &Scratch) -> bool {
+    if docker(&["image", "inspect", BASE]).status.success() {
+        return false;
+    }
+    let root = scratch.path("base-root");
+    let out = Command::new("debootstrap")
+        .args(["--variant=minbase", "bookworm"])
+        .arg(&root)
+        .arg("http://deb.debian.org/debian")
+        .output()
+        .expect("debootstrap is not installed (Debian's debootstrap; scripts/test installs it)");
+    checked(out, "debootstrap");
+    let tar = Command::new("tar").arg("-C").arg(&root).args(["-c", "."]).stdout(Stdio::piped()).spawn().expect("tar");
+    let import = Command::new("docker")
+        .args(["import", "-", BASE])
+        .stdin(tar.stdout.expect("tar's output"))
+        .output()
+        .expect("docker import");
+    checked(import, "docker import");
+    true
+}
+
+#[test]
+fn compose_with_a_worker_killed_one_partitioned_and_the_coordinator_restarted_gives_the_same_front() {
+    checked(docker(&["info", "--format", "{{.ServerVersion}}"]), "the Docker engine is not reachable");
+    let scratch = Scratch::new("docker");
+    let project = format!("brachyfit-test-{}", std::process::id());
+    let mut deployment = Deployment {
+        image: format!("{project}:latest"),
+        project,
+        port: free_port(),
+        made_base: make_base(&scratch),
+        down: false,
+    };
+
+    // The context holds the binaries this test was built with; the Dockerfile is the
+    // shipped one, its binaries' folder named by its BIN argument.
+    let context = scratch.path("context");
+    std::fs::create_dir_all(context.join("bin")).unwrap();
+    for name in ["brachyfit", "brachyfit-worker"] {
+        std::fs::copy(binary(name), context.join("bin").join(name)).unwrap();
+    }
+    let dockerfile = repository().join("deploy/docker/Dockerfile");
+    let build = Command::new("docker")
+        .arg("build")
+        .arg("-f")
+        .arg(&dockerfile)
+        .args(["--build-arg", "BIN=bin", "-t", &deployment.image])
+        .arg(&context)
+        .output()
+        .expect("docker build");
+    checked(build, "docker build of deploy/docker/Dockerfile");
+
+    checked(deployment.compose(&["up", "-d", "--no-build", "--scale", "worker=3"]), "docker-compose up");
+    let coordinator = deployment.containers("coordinator").pop().expect("the coordinator's container");
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let health = docker(&["inspect", "--format", "{{.State.Health.Status}}", &coordinator]);
+        if String::from_utf8_lossy(&health.stdout).trim() == "healthy" {
+            break;
+        }
+        assert!(Instant::now() < until, "the coordinator's health check did not pass");
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    // The token, copied out of the volume as a user does, for the host's commands.
+    let token = scratch.path("token");
+    std::fs::write(&token, checked(docker(&["exec", &coordinator, "cat", "/var/lib/brachyfit/token"]), "token"))
+        .unwrap();
+    let remote = Remote { url: format!("http://127.0.0.1:{}", deployment.port), token, ca_args: vec![] };
+    checked(
+        remote.cli(&[
+            "study",
+            "submit",
+            "--problem",
+            "zdt1",
+            "--dims",
+            "10",
+            "--budget",
+            &BUDGET.to_string(),
+            "--seeds",
+            &SEED.to_string(),
+        ]),
+        "study submit",
+    );
+
+    let workers = deployment.containers("worker");
+    assert_eq!(workers.len(), 3, "three workers: {workers:?}");
+    let network = checked(
+        docker(&[
+            "network",
+            "ls",
+            "-q",
+            "--filter",
+            &format!("label=com.docker.compose.project={}", deployment.project),
+        ]),
+        "docker network ls",
+    );
+
+    let seen = remote.wait_progress(BUDGET / 5, Duration::from_secs(120));
+    assert!(seen < BUDGET / 2, "a worker killed mid-run (saw {seen} of {BUDGET})");
+    checked(docker(&["kill", &workers[0]]), "docker kill");
+
+    let seen = remote.wait_progress(2 * BUDGET / 5, Duration::from_secs(120));
+    assert!(seen < 3 * BUDGET / 5, "a worker cut off mid-run (saw {seen} of {BUDGET})");
+    checked(docker(&["network", "disconnect", &network, &workers[1]]), "docker network disconnect");
+    // Longer than a lease: the coordinator gives the cut-off worker's tasks to others (by
+    // expiry, or at once as backups of a generation's last tasks), and whatever it sends
+    // after it is back is checked against leases it no longer holds.
+    std::thread::sleep(Duration::from_millis(3 * LEASE_MS));
+    checked(docker(&["network", "connect", &network, &workers[1]]), "docker network connect");
+
+    let seen = remote.wait_progress(3 * BUDGET / 5, Duration::from_secs(120));
+    assert!(seen < BUDGET, "the coordinator restarted mid-run (saw {seen} of {BUDGET})");
+    checked(deployment.compose(&["restart", "--timeout", "10", "coordinator"]), "docker-compose restart");
+
+    remote.wait_finished(Duration::from_secs(300));
+    for w in &workers[1..] {
+        let running = checked(docker(&["inspect", "--format", "{{.State.Running}}", w]), "docker inspect");
+        assert_eq!(running, "true", "worker {w} outlived the partition and the coordinator's restart");
+    }
+    let export = |what: &str| -> String {
+        let out = format!("/tmp/{what}.csv");
+        checked(
+            docker(&[
+                "exec",
+                &coordinator,
+                "brachyfit",
+                "export",
+                "--db",
+                "/var/lib/brachyfit/brachyfit.db",
+                "--run",
+                "1",
+                "--what",
+                what,
+                "--out",
+                &out,
+            ]),
+            "export",
+        );
+        checked(docker(&["exec", &coordinator, "cat", &out]), "reading the export")
+    };
+    let got = parse_front(&export("front"));
+    let want = reference_front(Kind::Zdt1, 10, BUDGET, SEED);
+    assert!(!want.is_empty());
+    assert_eq!(bits(&got), bits(&want), "front differs from the uninterrupted run");
+    let rows: Vec<(u64, u64)> = export("evaluations")
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (c[1].parse().unwrap(), c[2].parse().unwrap())
+        })
+        .collect();
+    assert_eq!(rows.len() as u64, BUDGET, "every evaluation of the budget recorded once");
+    let mut unique = rows.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), rows.len(), "no (generation, index) recorded twice");
+
+    deployment.tear_down();
+    let left = deployment.leftovers();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
