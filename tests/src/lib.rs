@@ -338,6 +338,23 @@ pub fn parse_front(text: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Checks an `export --what evaluations` CSV: `budget` rows, no (generation, index) twice,
+/// so no evaluation was lost or counted twice.
+pub fn assert_each_evaluation_once(csv: &str, budget: u64) {
+    let mut keys: Vec<(u64, u64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            (c[1].parse().expect("generation"), c[2].parse().expect("index"))
+        })
+        .collect();
+    assert_eq!(keys.len() as u64, budget, "every evaluation of the budget recorded once");
+    keys.sort();
+    keys.dedup();
+    assert_eq!(keys.len() as u64, budget, "no (generation, index) recorded twice");
+}
+
 /// Bit patterns, so that equality means bit-identical.
 pub fn bits(front: &[(f64, f64)]) -> Vec<(u64, u64)> {
     front.iter().map(|(a, b)| (a.to_bits(), b.to_bits())).collect()

@@ -32,19 +32,7 @@ fn check_result(scratch: &Scratch, d: &Daemon) {
     assert!(!want.is_empty());
     assert_eq!(bits(&got), bits(&want), "front differs from the uninterrupted run");
 
-    let text = d.export("evaluations", &scratch.0);
-    let mut keys: Vec<(u64, u64)> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let c: Vec<&str> = l.split(',').collect();
-            (c[1].parse().unwrap(), c[2].parse().unwrap())
-        })
-        .collect();
-    assert_eq!(keys.len() as u64, BUDGET, "every evaluation of the budget recorded once");
-    keys.sort();
-    keys.dedup();
-    assert_eq!(keys.len() as u64, BUDGET, "no (generation, index) recorded twice");
+    brachyfit_tests::assert_each_evaluation_once(&d.export("evaluations", &scratch.0), BUDGET);
 }
 
 #[test]

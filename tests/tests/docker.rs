@@ -13,7 +13,9 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use brachyfit_common::benchmark::Kind;
-use brachyfit_tests::{Remote, Scratch, binary, bits, free_port, parse_front, reference_front};
+use brachyfit_tests::{
+    Remote, Scratch, assert_each_evaluation_once, binary, bits, free_port, parse_front, reference_front,
+};
 
 const BUDGET: u64 = 20_000;
 const SEED: u64 = 13;
@@ -249,19 +251,7 @@ fn compose_with_a_worker_killed_one_partitioned_and_the_coordinator_restarted_gi
     let want = reference_front(Kind::Zdt1, 10, BUDGET, SEED);
     assert!(!want.is_empty());
     assert_eq!(bits(&got), bits(&want), "front differs from the uninterrupted run");
-    let rows: Vec<(u64, u64)> = export("evaluations")
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let c: Vec<&str> = l.split(',').collect();
-            (c[1].parse().unwrap(), c[2].parse().unwrap())
-        })
-        .collect();
-    assert_eq!(rows.len() as u64, BUDGET, "every evaluation of the budget recorded once");
-    let mut unique = rows.clone();
-    unique.sort();
-    unique.dedup();
-    assert_eq!(unique.len(), rows.len(), "no (generation, index) recorded twice");
+    assert_each_evaluation_once(&export("evaluations"), BUDGET);
 
     deployment.tear_down();
     let left = deployment.leftovers();

@@ -10,7 +10,9 @@ use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
 use brachyfit_common::benchmark::Kind;
-use brachyfit_tests::{Daemon, Scratch, binary, bits, free_port, parse_front, reference_front};
+use brachyfit_tests::{
+    Daemon, Scratch, assert_each_evaluation_once, binary, bits, free_port, parse_front, reference_front,
+};
 
 const BUDGET: u64 = 20_000;
 const SEED: u64 = 11;
@@ -259,20 +261,7 @@ fn a_job_array_with_a_task_cancelled_and_replaced_gives_the_same_front() {
     let want = reference_front(Kind::Zdt1, 10, BUDGET, SEED);
     assert!(!want.is_empty());
     assert_eq!(bits(&got), bits(&want), "front differs from the uninterrupted run");
-    let text = d.export("evaluations", &scratch.0);
-    let rows: Vec<(u64, u64)> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let c: Vec<&str> = l.split(',').collect();
-            (c[1].parse().unwrap(), c[2].parse().unwrap())
-        })
-        .collect();
-    assert_eq!(rows.len() as u64, BUDGET, "every evaluation of the budget recorded once");
-    let mut unique = rows.clone();
-    unique.sort();
-    unique.dedup();
-    assert_eq!(unique.len(), rows.len(), "no (generation, index) recorded twice");
+    assert_each_evaluation_once(&d.export("evaluations", &scratch.0), BUDGET);
 
     for j in [&job, &replacement] {
         ok(&cluster.slurm("scancel", &[j.as_str()]), "scancel");
