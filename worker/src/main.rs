@@ -184,7 +184,12 @@ fn work(w: Work) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    match runtime.block_on(brachyfit_worker::pull::run(settings, stop_signal())) {
+    let outcome = runtime.block_on(brachyfit_worker::pull::run(settings, stop_signal()));
+    // The leases are handed back by now. A simulation still running on a blocking thread
+    // would hold up dropping the runtime until it ended, minutes past a SIGTERM and so
+    // past Slurm's KillWait or docker stop's grace: leave it to the process's exit.
+    runtime.shutdown_background();
+    match outcome {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
