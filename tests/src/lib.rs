@@ -369,3 +369,66 @@ impl Lcg {
         (self.0 >> 33) % n
     }
 }
+
+/// The Docker engine as the deployment tests use it, and the base image the shipped
+/// Dockerfile names, made from Debian's packages where no registry is reachable.
+pub mod docker {
+    use super::Scratch;
+    use std::path::{Path, PathBuf};
+    use std::process::{Command, Output, Stdio};
+
+    /// The image `deploy/docker/Dockerfile` starts from.
+    pub const BASE: &str = "debian:bookworm-slim";
+
+    pub fn repository() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
+    }
+
+    pub fn checked(out: Output, what: &str) -> String {
+        assert!(
+            out.status.success(),
+            "{what}: {}\n{}",
+            String::from_utf8_lossy(&out.stderr),
+            String::from_utf8_lossy(&out.stdout)
+        );
+        String::from_utf8_lossy(&out.stdout).trim().to_string()
+    }
+
+    pub fn docker(args: &[&str]) -> Output {
+        Command::new("docker").args(args).stdin(Stdio::null()).output().expect("running docker")
+    }
+
+    /// The Dockerfile's base, from Debian's packages: a minimal root made by debootstrap and
+    /// imported under the name the Dockerfile gives. Returns whether it was made here (and so
+    /// is the caller's to remove). The root's tar is kept in the temporary folder, so that
+    /// the next test needing the image imports it instead of downloading it again.
+    pub fn make_base(scratch: &Scratch) -> bool {
+        if docker(&["image", "inspect", BASE]).status.success() {
+            return false;
+        }
+        let cache = std::env::temp_dir().join("brachyfit-debootstrap-bookworm-minbase.tar");
+        if !cache.exists() {
+            let root = scratch.path("base-root");
+            let out = Command::new("debootstrap")
+                .args(["--variant=minbase", "bookworm"])
+                .arg(&root)
+                .arg("http://deb.debian.org/debian")
+                .output()
+                .expect("debootstrap is not installed (Debian's debootstrap; scripts/test installs it)");
+            checked(out, "debootstrap");
+            let partial = scratch.path("base-root.tar");
+            let tar = Command::new("tar").arg("-C").arg(&root).arg("-cf").arg(&partial).arg(".").output().expect("tar");
+            checked(tar, "tar of the base root");
+            std::fs::rename(&partial, &cache)
+                .or_else(|_| std::fs::copy(&partial, &cache).map(|_| ()))
+                .expect("caching the base root");
+        }
+        let import = Command::new("docker")
+            .args(["import", "-", BASE])
+            .stdin(std::fs::File::open(&cache).expect("the base root's tar"))
+            .output()
+            .expect("docker import");
+        checked(import, "docker import");
+        true
+    }
+}

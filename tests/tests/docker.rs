@@ -8,37 +8,18 @@
 //! `docker import`), unless the engine has it. Everything the test created (containers,
 //! network, volume, images) is removed at the end, and checked to be gone.
 
-use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use brachyfit_common::benchmark::Kind;
+use brachyfit_tests::docker::{BASE, checked, docker, make_base, repository};
 use brachyfit_tests::{
     Remote, Scratch, assert_each_evaluation_once, binary, bits, free_port, parse_front, reference_front,
 };
 
 const BUDGET: u64 = 20_000;
 const SEED: u64 = 13;
-const BASE: &str = "debian:bookworm-slim";
 const LEASE_MS: u64 = 3_000;
-
-fn repository() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
-}
-
-fn checked(out: Output, what: &str) -> String {
-    assert!(
-        out.status.success(),
-        "{what}: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stdout).trim().to_string()
-}
-
-fn docker(args: &[&str]) -> Output {
-    Command::new("docker").args(args).stdin(Stdio::null()).output().expect("running docker")
-}
 
 /// What one test brought up, torn down on drop if the test did not get to it.
 struct Deployment {
@@ -102,30 +83,6 @@ impl Drop for Deployment {
     fn drop(&mut self) {
         self.tear_down();
     }
-}
-
-/// The Dockerfile's base, from Debian's packages: a minimal root made by debootstrap and
-/// imported under the name the Dockerfile gives. Returns whether it was made here.
-fn make_base(scratch: &Scratch) -> bool {
-    if docker(&["image", "inspect", BASE]).status.success() {
-        return false;
-    }
-    let root = scratch.path("base-root");
-    let out = Command::new("debootstrap")
-        .args(["--variant=minbase", "bookworm"])
-        .arg(&root)
-        .arg("http://deb.debian.org/debian")
-        .output()
-        .expect("debootstrap is not installed (Debian's debootstrap; scripts/test installs it)");
-    checked(out, "debootstrap");
-    let tar = Command::new("tar").arg("-C").arg(&root).args(["-c", "."]).stdout(Stdio::piped()).spawn().expect("tar");
-    let import = Command::new("docker")
-        .args(["import", "-", BASE])
-        .stdin(tar.stdout.expect("tar's output"))
-        .output()
-        .expect("docker import");
-    checked(import, "docker import");
-    true
 }
 
 #[test]

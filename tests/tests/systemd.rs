@@ -1,85 +1,166 @@
-//! The shipped systemd unit (`deploy/systemd/brachyfit-coordinator.service`): systemd's own
-//! checker finds nothing to say about it, and its `ExecStart` command line, run as the
-//! unit would run it (its variables at their defaults, the state directory in a scratch
-//! folder), serves, answers the health check, and stops cleanly on the unit's
-//! `KillSignal`. This machine's systemd is not its init, so the unit is not started by
-//! systemd itself.
+//! The shipped systemd unit (`deploy/systemd/`) under a real systemd: this machine's init is
+//! not systemd, so systemd runs as the init of a container (the Dockerfile's Debian base
+//! with Debian's systemd added). The unit and its sysusers file are installed as
+//! docs/deploy.md says; systemd's checker finds nothing to say; the service starts as its
+//! non-root user, keeps its state in the state directory, answers the health check, is
+//! restarted after a SIGKILL (`Restart=on-failure`), and stops cleanly. The container, its
+//! image and the base image (if made here) are removed at the end, and checked to be gone.
 
-use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use brachyfit_tests::{Scratch, binary, free_port, run};
+use brachyfit_tests::docker::{BASE, checked, docker, make_base, repository};
+use brachyfit_tests::{Scratch, binary};
 
-const UNIT: &str = include_str!("../../deploy/systemd/brachyfit-coordinator.service");
+const UNIT: &str = "brachyfit-coordinator.service";
 
-fn setting<'a>(key: &str) -> &'a str {
-    UNIT.lines().find_map(|l| l.strip_prefix(key)).unwrap_or_else(|| panic!("the unit has no {key}"))
+/// The container and images one test made, removed on drop.
+struct Machine {
+    name: String,
+    image: String,
+    made_base: bool,
+}
+
+impl Machine {
+    fn exec(&self, args: &[&str]) -> std::process::Output {
+        let mut all = vec!["exec", self.name.as_str()];
+        all.extend_from_slice(args);
+        docker(&all)
+    }
+
+    fn sh(&self, script: &str) -> String {
+        checked(self.exec(&["sh", "-c", script]), script)
+    }
+
+    fn property(&self, name: &str) -> String {
+        self.sh(&format!("systemctl show --property {name} --value {UNIT}"))
+    }
+
+    fn wait_serving(&self, what: &str) {
+        let until = Instant::now() + Duration::from_secs(60);
+        while !self.exec(&["/usr/local/bin/brachyfit", "health"]).status.success() {
+            let journal = self.exec(&["journalctl", "-u", UNIT, "--no-pager"]);
+            assert!(
+                Instant::now() < until,
+                "{what}: not serving; journal:\n{}",
+                String::from_utf8_lossy(&journal.stdout)
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn remove(&mut self) {
+        let _ = docker(&["rm", "--force", &self.name]);
+        let _ = docker(&["rmi", "--force", &self.image]);
+        if self.made_base {
+            let _ = docker(&["rmi", BASE]);
+            self.made_base = false;
+        }
+    }
+}
+
+impl Drop for Machine {
+    fn drop(&mut self) {
+        self.remove();
+    }
 }
 
 #[test]
-fn the_unit_verifies_and_its_command_serves_and_stops_on_sigterm() {
+fn the_unit_runs_under_systemd_as_its_user_restarts_on_failure_and_stops_cleanly() {
+    checked(docker(&["info", "--format", "{{.ServerVersion}}"]), "the Docker engine is not reachable");
     let scratch = Scratch::new("systemd");
-    let brachyfit = binary("brachyfit");
-    let unit = scratch.path("brachyfit-coordinator.service");
-    std::fs::write(&unit, UNIT.replace("/usr/local/bin/brachyfit", brachyfit.to_str().unwrap())).unwrap();
-    let verify = Command::new("systemd-analyze")
-        .arg("verify")
-        .arg(&unit)
-        .output()
-        .expect("systemd-analyze is not installed (Debian's systemd; scripts/test installs it)");
-    let said = String::from_utf8_lossy(&verify.stderr).to_string() + &String::from_utf8_lossy(&verify.stdout);
-    assert!(verify.status.success() && said.trim().is_empty(), "systemd-analyze verify:\n{said}");
+    let name = format!("brachyfit-test-systemd-{}", std::process::id());
+    let mut machine = Machine { image: format!("{name}:latest"), name, made_base: make_base(&scratch) };
 
-    assert_eq!(setting("KillSignal="), "SIGTERM");
-    assert_eq!(setting("StateDirectory="), "brachyfit");
-    let listen = format!("127.0.0.1:{}", free_port());
-    let state = scratch.path("state");
-    std::fs::create_dir_all(&state).unwrap();
-    let command = setting("ExecStart=")
-        .replace("${BRACHYFIT_LISTEN}", &listen)
-        .replace("$BRACHYFIT_ARGS", "")
-        .replace("/var/lib/brachyfit", state.to_str().unwrap())
-        .replace("/usr/local/bin/brachyfit", brachyfit.to_str().unwrap());
-    let words: Vec<&str> = command.split_whitespace().collect();
-    let mut daemon = Command::new(words[0]).args(&words[1..]).stderr(Stdio::null()).spawn().expect("ExecStart");
-
-    let url = format!("http://{listen}");
-    let until = Instant::now() + Duration::from_secs(30);
+    let context = scratch.path("context");
+    std::fs::create_dir_all(&context).unwrap();
+    std::fs::write(
+        context.join("Dockerfile"),
+        format!(
+            "FROM {BASE}\n\
+             RUN apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+             --no-install-recommends systemd systemd-sysv >/dev/null && rm -rf /var/lib/apt/lists/*\n\
+             CMD [\"/lib/systemd/systemd\"]\n"
+        ),
+    )
+    .unwrap();
+    checked(
+        docker(&["build", "-q", "-t", &machine.image, context.to_str().unwrap()]),
+        "docker build of the systemd image",
+    );
+    checked(
+        docker(&[
+            "run",
+            "--detach",
+            "--name",
+            &machine.name,
+            "--tmpfs",
+            "/run",
+            "--tmpfs",
+            "/run/lock",
+            "--volume",
+            "/sys/fs/cgroup:/sys/fs/cgroup:ro",
+            &machine.image,
+        ]),
+        "docker run of systemd",
+    );
+    let until = Instant::now() + Duration::from_secs(60);
     loop {
-        let health = run("brachyfit", &["health", "--coordinator", &url]);
-        if health.status.success() {
-            assert_eq!(String::from_utf8_lossy(&health.stdout).trim(), "serving");
+        let state = machine.exec(&["systemctl", "is-system-running"]);
+        let state = String::from_utf8_lossy(&state.stdout).trim().to_string();
+        if state == "running" || state == "degraded" {
             break;
         }
-        assert!(
-            Instant::now() < until,
-            "the unit's command did not serve: {}",
-            String::from_utf8_lossy(&health.stderr)
-        );
-        std::thread::sleep(Duration::from_millis(100));
+        assert!(Instant::now() < until, "systemd did not come up: {state}");
+        std::thread::sleep(Duration::from_millis(200));
     }
-    let token = state.join("token");
-    assert!(state.join("brachyfit.db").exists() && token.exists(), "database and token in the state directory");
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(&token).unwrap().permissions().mode() & 0o777;
-        assert_eq!(mode, 0o600, "the token is readable by its owner only");
-    }
-    let status = run("brachyfit", &["status", "--coordinator", &url, "--token-file", token.to_str().unwrap()]);
-    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
 
-    let kill = Command::new("kill").args(["-TERM", &daemon.id().to_string()]).status().expect("kill");
-    assert!(kill.success());
-    let until = Instant::now() + Duration::from_secs(30);
-    let exit = loop {
-        if let Some(exit) = daemon.try_wait().expect("waiting for the daemon") {
-            break exit;
+    // Installed as docs/deploy.md says.
+    let deploy = repository().join("deploy/systemd");
+    machine.sh("mkdir -p /etc/sysusers.d");
+    for (from, to) in [
+        (binary("brachyfit"), "/usr/local/bin/brachyfit".to_string()),
+        (deploy.join(UNIT), format!("/etc/systemd/system/{UNIT}")),
+        (deploy.join("brachyfit.sysusers"), "/etc/sysusers.d/brachyfit.conf".to_string()),
+    ] {
+        checked(docker(&["cp", from.to_str().unwrap(), &format!("{}:{to}", machine.name)]), "docker cp");
+    }
+    let said = machine.sh(&format!("systemd-analyze verify /etc/systemd/system/{UNIT} 2>&1"));
+    assert!(said.is_empty(), "systemd-analyze verify:\n{said}");
+    machine.sh(&format!("systemd-sysusers && systemctl daemon-reload && systemctl enable --now {UNIT}"));
+    machine.wait_serving("started");
+
+    let pid = machine.property("MainPID");
+    let uid = machine.sh(&format!("awk '/^Uid:/ {{print $2}}' /proc/{pid}/status"));
+    assert_eq!(uid, machine.sh("id -u brachyfit"), "runs as the unit's user");
+    assert_ne!(uid, "0", "not as root");
+    assert_eq!(machine.sh("stat -c '%a %U' /var/lib/brachyfit/token"), "600 brachyfit", "the token, private");
+    assert_eq!(machine.sh("stat -c '%U' /var/lib/brachyfit/brachyfit.db"), "brachyfit");
+
+    machine.sh(&format!("systemctl kill --signal=KILL {UNIT}"));
+    let until = Instant::now() + Duration::from_secs(60);
+    while machine.property("NRestarts") != "1" || machine.property("MainPID") == pid {
+        assert!(Instant::now() < until, "not restarted after SIGKILL");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    machine.wait_serving("restarted");
+
+    machine.sh(&format!("systemctl stop {UNIT}"));
+    assert_eq!(machine.property("ActiveState"), "inactive");
+    assert_eq!(machine.property("Result"), "success", "a SIGTERM stop is a clean stop");
+    assert_eq!(machine.property("ExecMainStatus"), "0");
+    machine.sh("test -s /var/lib/brachyfit/brachyfit.db");
+
+    let image = machine.image.clone();
+    let made_base = machine.made_base;
+    machine.remove();
+    let mut left: Vec<String> = Vec::new();
+    if docker(&["container", "inspect", &machine.name]).status.success() {
+        left.push(machine.name.clone());
+    }
+    for i in [Some(image.as_str()), made_base.then_some(BASE)].into_iter().flatten() {
+        if docker(&["image", "inspect", i]).status.success() {
+            left.push(i.to_string());
         }
-        assert!(Instant::now() < until, "the daemon did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(exit.success(), "a SIGTERM stop is a clean exit for Restart=on-failure: {exit:?}");
-    assert!(Path::new(&state).join("brachyfit.db").exists());
+    }
+    assert!(left.is_empty(), "left behind: {left:?}");
 }
