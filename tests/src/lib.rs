@@ -216,6 +216,24 @@ pub struct Remote {
 }
 
 impl Remote {
+    /// `brachyfit study submit` of ZDT1 in 10 variables, one run of `budget` at `seed`: the
+    /// seeded benchmark study whose front the cross-process tests compare.
+    pub fn submit_zdt1(&self, budget: u64, seed: u64) {
+        let args = [
+            "study",
+            "submit",
+            "--problem",
+            "zdt1",
+            "--dims",
+            "10",
+            "--budget",
+            &budget.to_string(),
+            "--seeds",
+            &seed.to_string(),
+        ];
+        checked(self.cli(&args), "study submit");
+    }
+
     pub fn cli(&self, args: &[&str]) -> Output {
         let mut all: Vec<String> = args.iter().map(|s| s.to_string()).collect();
         all.extend(["--coordinator".into(), self.url.clone(), "--token-file".into(), self.token.display().to_string()]);
@@ -338,6 +356,18 @@ pub fn parse_front(text: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// A command's standard output, trimmed; the command's failure, with its output, fails
+/// the test.
+pub fn checked(out: Output, what: &str) -> String {
+    assert!(
+        out.status.success(),
+        "{what}: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
 /// Checks an `export --what evaluations` CSV: `budget` rows, no (generation, index) twice,
 /// so no evaluation was lost or counted twice.
 pub fn assert_each_evaluation_once(csv: &str, budget: u64) {
@@ -373,7 +403,7 @@ impl Lcg {
 /// The Docker engine as the deployment tests use it, and the base image the shipped
 /// Dockerfile names, made from Debian's packages where no registry is reachable.
 pub mod docker {
-    use super::Scratch;
+    use super::{Scratch, checked};
     use std::path::{Path, PathBuf};
     use std::process::{Command, Output, Stdio};
 
@@ -382,16 +412,6 @@ pub mod docker {
 
     pub fn repository() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").to_path_buf()
-    }
-
-    pub fn checked(out: Output, what: &str) -> String {
-        assert!(
-            out.status.success(),
-            "{what}: {}\n{}",
-            String::from_utf8_lossy(&out.stderr),
-            String::from_utf8_lossy(&out.stdout)
-        );
-        String::from_utf8_lossy(&out.stdout).trim().to_string()
     }
 
     pub fn docker(args: &[&str]) -> Output {

@@ -10,22 +10,6 @@ use brachyfit_tests::{Daemon, Lcg, Scratch, Worker, bits, parse_front, reference
 const BUDGET: u64 = 20_000;
 const SEED: u64 = 7;
 
-fn submit(d: &Daemon) {
-    let out = d.cli(&[
-        "study",
-        "submit",
-        "--problem",
-        "zdt1",
-        "--dims",
-        "10",
-        "--budget",
-        &BUDGET.to_string(),
-        "--seeds",
-        &SEED.to_string(),
-    ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-}
-
 fn check_result(scratch: &Scratch, d: &Daemon) {
     let got = parse_front(&d.export("front", &scratch.0));
     let want = reference_front(Kind::Zdt1, 10, BUDGET, SEED);
@@ -39,7 +23,7 @@ fn check_result(scratch: &Scratch, d: &Daemon) {
 fn coordinator_killed_three_times_gives_the_same_front() {
     let scratch = Scratch::new("crash");
     let mut d = Daemon::start(&scratch.0, 2_000);
-    submit(&d);
+    d.remote().submit_zdt1(BUDGET, SEED);
     let cache = scratch.path("cache");
     let _workers: Vec<Worker> = (0..3).map(|i| Worker::start(&d, &cache, &format!("w{i}"))).collect();
     let mut rng = Lcg(2026);
@@ -60,7 +44,7 @@ fn coordinator_killed_three_times_gives_the_same_front() {
 fn a_third_of_the_workers_killed_and_replaced_gives_the_same_front() {
     let scratch = Scratch::new("workers");
     let d = Daemon::start(&scratch.0, 1_000);
-    submit(&d);
+    d.remote().submit_zdt1(BUDGET, SEED);
     let cache = scratch.path("cache");
     let mut workers: Vec<Worker> = (0..3).map(|i| Worker::start(&d, &cache, &format!("w{i}"))).collect();
     let mut rng = Lcg(7);

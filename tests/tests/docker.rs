@@ -12,9 +12,9 @@ use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use brachyfit_common::benchmark::Kind;
-use brachyfit_tests::docker::{BASE, checked, docker, make_base, repository};
+use brachyfit_tests::docker::{BASE, docker, make_base, repository};
 use brachyfit_tests::{
-    Remote, Scratch, assert_each_evaluation_once, binary, bits, free_port, parse_front, reference_front,
+    Remote, Scratch, assert_each_evaluation_once, binary, bits, checked, free_port, parse_front, reference_front,
 };
 
 const BUDGET: u64 = 20_000;
@@ -132,21 +132,7 @@ fn compose_with_a_worker_killed_one_partitioned_and_the_coordinator_restarted_gi
     std::fs::write(&token, checked(docker(&["exec", &coordinator, "cat", "/var/lib/brachyfit/token"]), "token"))
         .unwrap();
     let remote = Remote { url: format!("http://127.0.0.1:{}", deployment.port), token, ca_args: vec![] };
-    checked(
-        remote.cli(&[
-            "study",
-            "submit",
-            "--problem",
-            "zdt1",
-            "--dims",
-            "10",
-            "--budget",
-            &BUDGET.to_string(),
-            "--seeds",
-            &SEED.to_string(),
-        ]),
-        "study submit",
-    );
+    remote.submit_zdt1(BUDGET, SEED);
 
     let workers = deployment.containers("worker");
     assert_eq!(workers.len(), 3, "three workers: {workers:?}");

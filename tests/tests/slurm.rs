@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use brachyfit_common::benchmark::Kind;
 use brachyfit_tests::{
-    Daemon, Scratch, assert_each_evaluation_once, binary, bits, free_port, parse_front, reference_front,
+    Daemon, Scratch, assert_each_evaluation_once, binary, bits, checked, free_port, parse_front, reference_front,
 };
 
 const BUDGET: u64 = 20_000;
@@ -34,23 +34,13 @@ fn program(name: &str) -> PathBuf {
     panic!("{name} is not installed: the Slurm test needs Debian's slurm-wlm and munge (scripts/test installs them)");
 }
 
-fn ok(out: &Output, what: &str) -> String {
-    assert!(
-        out.status.success(),
-        "{what}: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stdout).trim().to_string()
-}
-
 impl Cluster {
     fn start(dir: &Path) -> Cluster {
         let dir = dir.join("slurm");
         for sub in ["state", "spool", "log"] {
             std::fs::create_dir_all(dir.join(sub)).unwrap();
         }
-        let host = ok(&Command::new("hostname").arg("-s").output().expect("hostname"), "hostname");
+        let host = checked(Command::new("hostname").arg("-s").output().expect("hostname"), "hostname");
         let d = dir.display();
         // Four CPUs declared whatever the machine has (config_overrides), so that three
         // one-CPU tasks and a replacement run at once on a 2-core machine.
@@ -97,10 +87,10 @@ impl Cluster {
             .arg("--force")
             .output()
             .expect("starting munged");
-        ok(&munged, "munged");
+        checked(munged, "munged");
         for daemon in ["slurmctld", "slurmd"] {
             let out = Command::new(program(daemon)).arg("-f").arg(&cluster.conf).output().expect(daemon);
-            ok(&out, daemon);
+            checked(out, daemon);
         }
         let until = Instant::now() + Duration::from_secs(60);
         loop {
@@ -148,7 +138,7 @@ impl Cluster {
             .env("RUST_LOG", "info")
             .output()
             .expect("sbatch");
-        ok(&out, "sbatch")
+        checked(out, "sbatch")
     }
 
     /// The states of a job's array tasks, by task id.
@@ -226,26 +216,14 @@ fn a_job_array_with_a_task_cancelled_and_replaced_gives_the_same_front() {
     let scratch = Scratch::new("slurm");
     let mut cluster = Cluster::start(&scratch.0);
     let d = Daemon::start(&scratch.0, 2_000);
-    let out = d.cli(&[
-        "study",
-        "submit",
-        "--problem",
-        "zdt1",
-        "--dims",
-        "10",
-        "--budget",
-        &BUDGET.to_string(),
-        "--seeds",
-        &SEED.to_string(),
-    ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    d.remote().submit_zdt1(BUDGET, SEED);
     let cache = scratch.path("cache");
     let job = cluster.submit_workers(&d, &scratch.0, &cache, "0-2");
     cluster.wait_running(&job, 3);
 
     let seen = d.wait_progress(BUDGET / 4, Duration::from_secs(120));
     assert!(seen < BUDGET / 2, "cancelled mid-run (saw {seen} of {BUDGET})");
-    ok(&cluster.slurm("scancel", &[&format!("{job}_1")]), "scancel");
+    checked(cluster.slurm("scancel", &[&format!("{job}_1")]), "scancel");
     let until = Instant::now() + Duration::from_secs(60);
     while cluster.task_states(&job).iter().any(|(t, _)| t == "1") {
         assert!(Instant::now() < until, "task 1 still listed: {:?}", cluster.task_states(&job));
@@ -264,7 +242,7 @@ fn a_job_array_with_a_task_cancelled_and_replaced_gives_the_same_front() {
     assert_each_evaluation_once(&d.export("evaluations", &scratch.0), BUDGET);
 
     for j in [&job, &replacement] {
-        ok(&cluster.slurm("scancel", &[j.as_str()]), "scancel");
+        checked(cluster.slurm("scancel", &[j.as_str()]), "scancel");
         cluster.wait_gone(j);
     }
     let alive = cluster.stop();

@@ -8,8 +8,8 @@
 
 use std::time::{Duration, Instant};
 
-use brachyfit_tests::docker::{BASE, checked, docker, make_base, repository};
-use brachyfit_tests::{Scratch, binary};
+use brachyfit_tests::docker::{BASE, docker, make_base, repository};
+use brachyfit_tests::{Scratch, binary, checked};
 
 const UNIT: &str = "brachyfit-coordinator.service";
 
