@@ -305,12 +305,12 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
         let base = *first.get_or_insert(evals);
         let secs = started.elapsed().as_secs_f64();
         let rate = (evals - base) as f64 / secs.max(1e-9);
-        let eta = if rate > 0.0 { (budget - evals) as f64 / rate } else { f64::NAN };
+        let eta = remaining(budget.saturating_sub(evals), rate);
         if tty {
             let width = 30usize;
             let filled = ((width as f64 * evals as f64 / budget as f64) as usize).min(width);
             eprint!(
-                "\r[{}{}] {evals}/{budget} evaluations  {}  ETA {eta:.0} s   ",
+                "\r[{}{}] {evals}/{budget} evaluations  {}  ETA {eta}   ",
                 "#".repeat(filled),
                 " ".repeat(width - filled),
                 pace(rate)
@@ -318,7 +318,7 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
             let _ = std::io::stderr().flush();
         } else if progress && (done || last_line.elapsed() >= Duration::from_secs(10)) {
             // Logs and batch jobs get a line every ten seconds instead of a redrawn bar.
-            eprintln!("{evals}/{budget} evaluations, {}, ETA {eta:.0} s", pace(rate));
+            eprintln!("{evals}/{budget} evaluations, {}, ETA {eta}", pace(rate));
             last_line = Instant::now();
         }
         if done {
@@ -351,6 +351,22 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
         archive_size: s.archive_size,
         seconds: started.elapsed().as_secs_f64(),
     }))
+}
+
+/// The time left at `rate` evaluations a second, in the unit a reader of a run of hours wants;
+/// `-` until the first evaluation gives a rate.
+fn remaining(left: u64, rate: f64) -> String {
+    if rate.is_nan() || rate <= 0.0 {
+        return "-".into();
+    }
+    let s = left as f64 / rate;
+    if s < 120.0 {
+        format!("{s:.0} s")
+    } else if s < 7200.0 {
+        format!("{:.0} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
 }
 
 /// Evaluations per second, or seconds per evaluation when they are slower than one a second.
@@ -421,4 +437,18 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
     std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::remaining;
+
+    #[test]
+    fn remaining_time_reads_in_the_unit_of_its_size() {
+        assert_eq!(remaining(10, 0.0), "-");
+        assert_eq!(remaining(10, f64::NAN), "-");
+        assert_eq!(remaining(30, 1.0), "30 s");
+        assert_eq!(remaining(3000, 1.0), "50 min");
+        assert_eq!(remaining(3000, 1.0 / 18.0), "15.0 h");
+    }
 }

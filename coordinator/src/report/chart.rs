@@ -50,7 +50,35 @@ fn axes<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, x: &str, y: &str
         .map_err(error)
 }
 
-/// Both panels' legends, where the panel leaves room.
+/// Of `corners`, the first whose legend box covers the fewest of the panel's `points`: where
+/// a front's points fall changes from case to case, and a legend in a fixed corner hid the
+/// bladder's largest RMS distance of a patient1-utrecht run (session 21).
+fn clear_corner<'a, DB: DrawingBackend + 'a>(
+    chart: &Chart<'a, DB>,
+    points: &[(f64, f64)],
+    labels: &[String],
+    corners: [SeriesLabelPosition; 4],
+) -> SeriesLabelPosition {
+    // The box as plotters lays it out (5 px in from the corner, a 30 px symbol column, 10 px
+    // margins), its text over-estimated at 8 px a character and 18 px a line of 14 px type.
+    let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as i32;
+    let (w, h) = (chars * 8 + 50, labels.len() as i32 * 18 + 20);
+    let (xs, ys) = chart.plotting_area().get_pixel_range();
+    let pixels: Vec<(i32, i32)> = points.iter().map(|p| chart.backend_coord(p)).collect();
+    let covered = |corner: &SeriesLabelPosition| {
+        use SeriesLabelPosition::*;
+        let left = matches!(corner, UpperLeft | MiddleLeft | LowerLeft);
+        let upper = matches!(corner, UpperLeft | UpperMiddle | UpperRight);
+        let x0 = if left { xs.start + 5 } else { xs.end - w - 5 };
+        let y0 = if upper { ys.start + 5 } else { ys.end - h - 5 };
+        // A marker is drawn around its point: up to 12 px for the best mean's ring.
+        let hides = |&&(x, y): &&(i32, i32)| (x0 - 12..x0 + w + 12).contains(&x) && (y0 - 12..y0 + h + 12).contains(&y);
+        pixels.iter().filter(hides).count()
+    };
+    corners.into_iter().min_by_key(covered).unwrap_or(SeriesLabelPosition::UpperRight)
+}
+
+/// Both panels' legends, at `position`.
 fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, position: SeriesLabelPosition) -> Result<()> {
     chart
         .configure_series_labels()
@@ -84,6 +112,7 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         .build_cartesian_2d(x.clone(), y)
         .map_err(error)?;
     axes(&mut chart, "Dice vagina-uterus", "Dice bladder")?;
+    let mut labels = vec!["each run's front".to_string(), "aggregated front".to_string()];
     let grey = RGBColor(170, 170, 170);
     chart
         .draw_series(on_runs.iter().map(|&i| Circle::new((s[i].dice[0], s[i].dice[1]), 3, grey.filled())))
@@ -101,7 +130,7 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         chart
             .draw_series([Circle::new((s[b].dice[0], s[b].dice[1]), 12, BLACK.stroke_width(2))])
             .map_err(error)?
-            .label(format!("best mean Dice {mean:.3} ({})", s[b].id))
+            .label(last(&mut labels, format!("best mean Dice {mean:.3} ({})", s[b].id)))
             .legend(|(x, y)| Circle::new((x + 10, y), 7, BLACK.stroke_width(2)));
     }
     for (k, &i) in f.selected.iter().enumerate() {
@@ -109,16 +138,21 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         chart
             .draw_series([Circle::new((s[i].dice[0], s[i].dice[1]), 7, col.filled())])
             .map_err(error)?
-            .label(format!("{} ({:.3}, {:.3})", s[i].id, s[i].dice[0], s[i].dice[1]))
+            .label(last(&mut labels, format!("{} ({:.3}, {:.3})", s[i].id, s[i].dice[0], s[i].dice[1])))
             .legend(move |(x, y)| Circle::new((x + 10, y), 6, col.filled()));
     }
     let red = RGBColor(200, 0, 0);
     chart
         .draw_series([Cross::new((c.start_dice[0], c.start_dice[1]), 8, red.stroke_width(3))])
         .map_err(error)?
-        .label(format!("pre-optimisation ({:.3}, {:.3})", c.start_dice[0], c.start_dice[1]))
+        .label(last(&mut labels, format!("pre-optimisation ({:.3}, {:.3})", c.start_dice[0], c.start_dice[1])))
         .legend(move |(x, y)| Cross::new((x + 10, y), 6, red.stroke_width(3)));
-    legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
+    // The lower left is dominated by the front, so only the start or another run's front
+    // can lie there; the upper right is free unless the front reaches Dice 1 on both.
+    let points: Vec<(f64, f64)> = shown().map(|d| (d[0], d[1])).chain([(c.start_dice[0], c.start_dice[1])]).collect();
+    use SeriesLabelPosition::{LowerLeft, LowerRight, UpperLeft, UpperRight};
+    let corner = clear_corner(&chart, &points, &labels, [LowerLeft, UpperRight, LowerRight, UpperLeft]);
+    legend(&mut chart, corner)?;
 
     // The RMS distances of the aggregated front's solutions, on the same Dice axis.
     let rms: Vec<(f64, [Option<f64>; 2])> = f.aggregated.iter().map(|&i| (s[i].dice[0], s[i].rms)).collect();
@@ -132,26 +166,60 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d(x, 0.0..top_rms * 1.15)
+        // Headroom above the largest distance, where the legend usually goes.
+        .build_cartesian_2d(x, 0.0..top_rms * 1.35)
         .map_err(error)?;
     axes(&mut lower, "Dice vagina-uterus of the front's solution", "RMS distance (mm)")?;
     let dark = RGBColor(60, 60, 60);
+    let mut labels = Vec::new();
     for (organ, name) in [(0, "vagina-uterus"), (1, "bladder")] {
         let points = rms.iter().filter_map(|(d, r)| r[organ].map(|v| (*d, v)));
         if organ == 0 {
             lower
                 .draw_series(points.map(|p| Circle::new(p, 4, dark.filled())))
                 .map_err(error)?
-                .label(format!("{name} (start {:.1} mm)", c.start_rms[0]))
+                .label(last(&mut labels, format!("{name} (start {:.1} mm)", c.start_rms[0])))
                 .legend(move |(x, y)| Circle::new((x + 10, y), 4, dark.filled()));
         } else {
             lower
                 .draw_series(points.map(|p| TriangleMarker::new(p, 5, grey.filled())))
                 .map_err(error)?
-                .label(format!("{name} (start {:.1} mm)", c.start_rms[1]))
+                .label(last(&mut labels, format!("{name} (start {:.1} mm)", c.start_rms[1])))
                 .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 5, grey.filled()));
         }
     }
-    legend(&mut lower, SeriesLabelPosition::UpperRight)?;
+    let points: Vec<(f64, f64)> = rms.iter().flat_map(|&(d, r)| r.into_iter().flatten().map(move |v| (d, v))).collect();
+    let corner = clear_corner(&lower, &points, &labels, [UpperRight, UpperLeft, LowerRight, LowerLeft]);
+    legend(&mut lower, corner)?;
     Ok(())
+}
+
+/// `label` kept in `labels` for sizing the legend, and returned for the series.
+fn last(labels: &mut Vec<String>, label: String) -> String {
+    labels.push(label.clone());
+    label
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_legend_goes_to_a_corner_that_hides_no_point() {
+        let mut buffer = vec![0u8; 400 * 300 * 3];
+        let root = BitMapBackend::with_buffer(&mut buffer, (400, 300)).into_drawing_area();
+        let chart = ChartBuilder::on(&root).build_cartesian_2d(0.0..1.0, 0.0..1.0).unwrap();
+        let labels = vec!["vagina-uterus (start 8.3 mm)".to_string(), "bladder (start 2.0 mm)".to_string()];
+        use SeriesLabelPosition::{LowerLeft, LowerRight, UpperLeft, UpperRight};
+        let order = [UpperRight, UpperLeft, LowerRight, LowerLeft];
+        let corner = |points: &[(f64, f64)]| clear_corner(&chart, points, &labels, order.clone());
+        assert_eq!(corner(&[(0.5, 0.5)]), UpperRight);
+        assert_eq!(corner(&[(0.95, 0.95), (0.5, 0.5)]), UpperLeft);
+        assert_eq!(corner(&[(0.95, 0.95), (0.05, 0.95)]), LowerRight);
+        // Every corner taken: the one hiding fewest.
+        assert_eq!(
+            corner(&[(0.95, 0.95), (0.9, 0.9), (0.05, 0.95), (0.95, 0.05), (0.1, 0.1), (0.05, 0.05)]),
+            UpperLeft
+        );
+    }
 }
