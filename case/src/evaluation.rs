@@ -75,6 +75,8 @@ pub struct Scored {
     /// The bladder's lumen volume reached (cm^3).
     pub bladder_volume: f64,
     pub iterations: usize,
+    /// Of `iterations`, the padding sweep's.
+    pub sweep_iterations: usize,
     pub simulation_seconds: f64,
     pub scoring_seconds: f64,
     /// Each organ's nodes at the end (vagina-uterus, bladder).
@@ -142,6 +144,7 @@ impl Evaluation {
             rms,
             bladder_volume: out.bladder_volume,
             iterations: out.iterations,
+            sweep_iterations: out.sweep_iterations,
             simulation_seconds,
             scoring_seconds: scoring.elapsed().as_secs_f64(),
             positions: out.positions,

@@ -110,6 +110,8 @@ pub struct Outcome {
     pub bladder_volume: f64,
     /// Newton iterations, the padding's sweep and the equilibrium together.
     pub iterations: usize,
+    /// Of them, the sweep's: to tell a padding's crawl from a loading's.
+    pub sweep_iterations: usize,
     /// Load increments (quasi-static) or time steps taken (`Loading::Dynamic`).
     pub steps: usize,
     pub seconds: f64,
@@ -202,6 +204,7 @@ pub fn simulate_with(
                 bladder_volume: f64::NAN,
                 positions,
                 iterations: swept_iterations,
+                sweep_iterations: swept_iterations,
                 steps: 0,
                 seconds: started.elapsed().as_secs_f64(),
             });
@@ -226,6 +229,7 @@ pub fn simulate_with(
         bladder_volume: sim.lumen_volumes.first().copied().unwrap_or(f64::NAN) / 1e3,
         positions,
         iterations: swept_iterations + sim.stats.iterations,
+        sweep_iterations: swept_iterations,
         steps: sim.increments,
         seconds: started.elapsed().as_secs_f64(),
     })

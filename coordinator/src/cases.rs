@@ -169,6 +169,7 @@ pub fn simulate(scene: &Path, settings: &[(String, f64)], out: &Path, limits: Li
         "violation": scored.violation,
         "bladder_volume_cm3": scored.bladder_volume,
         "iterations": scored.iterations,
+        "sweep_iterations": scored.sweep_iterations,
         "seconds": { "wall": wall, "targets": prepared, "simulation": scored.simulation_seconds, "scoring": scored.scoring_seconds },
     });
     brachyfit_case::file::write_folder_atomically(out, |tmp: &Path| -> Result<()> {

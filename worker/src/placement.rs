@@ -29,6 +29,7 @@ impl Evaluator for Placement {
             "rms": s.rms,
             "bladder_volume": s.bladder_volume,
             "iterations": s.iterations,
+            "sweep_iterations": s.sweep_iterations,
             "simulation_seconds": s.simulation_seconds,
             "scoring_seconds": s.scoring_seconds,
         });
