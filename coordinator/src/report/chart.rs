@@ -67,8 +67,8 @@ fn clear_corner<'a, DB: DrawingBackend + 'a>(
     let pixels: Vec<(i32, i32)> = points.iter().map(|p| chart.backend_coord(p)).collect();
     let covered = |corner: &SeriesLabelPosition| {
         use SeriesLabelPosition::*;
-        let left = matches!(corner, UpperLeft | MiddleLeft | LowerLeft);
-        let upper = matches!(corner, UpperLeft | UpperMiddle | UpperRight);
+        let left = matches!(corner, UpperLeft | LowerLeft);
+        let upper = matches!(corner, UpperLeft | UpperRight);
         let x0 = if left { xs.start + 5 } else { xs.end - w - 5 };
         let y0 = if upper { ys.start + 5 } else { ys.end - h - 5 };
         // A marker is drawn around its point: up to 12 px for the best mean's ring.
@@ -112,18 +112,18 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
         .build_cartesian_2d(x.clone(), y)
         .map_err(error)?;
     axes(&mut chart, "Dice vagina-uterus", "Dice bladder")?;
-    let mut labels = vec!["each run's front".to_string(), "aggregated front".to_string()];
+    let mut labels = Vec::new();
     let grey = RGBColor(170, 170, 170);
     chart
         .draw_series(on_runs.iter().map(|&i| Circle::new((s[i].dice[0], s[i].dice[1]), 3, grey.filled())))
         .map_err(error)?
-        .label("each run's front")
+        .label(last(&mut labels, "each run's front".into()))
         .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
     let line: Vec<(f64, f64)> = f.aggregated.iter().map(|&i| (s[i].dice[0], s[i].dice[1])).collect();
     chart
         .draw_series(LineSeries::new(line, BLACK.stroke_width(2)))
         .map_err(error)?
-        .label("aggregated front")
+        .label(last(&mut labels, "aggregated front".into()))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
     if let Some(b) = f.best_average {
         let mean = 0.5 * (s[b].dice[0] + s[b].dice[1]);
