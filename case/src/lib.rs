@@ -23,6 +23,7 @@ pub mod isosurface;
 pub mod meshing;
 pub mod nifti;
 pub mod organs;
+pub mod padding;
 pub mod phantom;
 pub mod prepare;
 pub mod quality;

@@ -66,11 +66,25 @@ pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>, resolution: f64) -
         timings.insertion_seconds,
         r.applicator_clearance
     );
+    // Which padding diameters do anything and which cannot be swept in, before a run spends
+    // evaluations finding out.
+    let padding = brachyfit_case::padding::reach(&bundle.scene.bodies[0], &bundle.padding);
+    let diameters = |d: fn(&brachyfit_case::padding::Reach) -> f64| {
+        padding.iter().map(|r| format!("{:.1}", d(r))).collect::<Vec<_>>().join(", ")
+    };
+    println!(
+        "  padding spheres 1-4 (diameters, mm): touch the wall at {}; meet the anchored base at {}",
+        diameters(|r| r.touches),
+        diameters(|r| r.anchored)
+    );
     println!(
         "  pre-optimisation Dice: vagina-uterus {:.4}, bladder {:.4}; {:.1} s in all ({:.1} s meshing)",
         r.start_dice[0], r.start_dice[1], timings.total_seconds, timings.meshing_seconds
     );
-    println!("{}", serde_json::json!({ "scene": out, "digest": digest, "report": r, "timings": timings }));
+    println!(
+        "{}",
+        serde_json::json!({ "scene": out, "digest": digest, "report": r, "padding": padding, "timings": timings })
+    );
     Ok(())
 }
 
