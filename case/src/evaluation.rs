@@ -77,6 +77,8 @@ pub struct Scored {
     pub iterations: usize,
     /// Of `iterations`, the padding sweep's.
     pub sweep_iterations: usize,
+    /// Which padding sphere could not be swept in, and how far it got.
+    pub padding_stop: Option<crate::simulate::PaddingStop>,
     pub simulation_seconds: f64,
     pub scoring_seconds: f64,
     /// Each organ's nodes at the end (vagina-uterus, bladder).
@@ -145,6 +147,7 @@ impl Evaluation {
             bladder_volume: out.bladder_volume,
             iterations: out.iterations,
             sweep_iterations: out.sweep_iterations,
+            padding_stop: out.padding_stop,
             simulation_seconds,
             scoring_seconds: scoring.elapsed().as_secs_f64(),
             positions: out.positions,

@@ -112,9 +112,22 @@ pub struct Outcome {
     pub iterations: usize,
     /// Of them, the sweep's: to tell a padding's crawl from a loading's.
     pub sweep_iterations: usize,
+    /// Where a padding that could not be swept in stopped.
+    pub padding_stop: Option<PaddingStop>,
     /// Load increments (quasi-static) or time steps taken (`Loading::Dynamic`).
     pub steps: usize,
     pub seconds: f64,
+}
+
+/// The padding sphere whose clearance last bounded a step when the sweep stopped short, and
+/// the diameter it had reached: which sphere the tissue could not make room for, to set
+/// against its reach (`padding::reach`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PaddingStop {
+    /// 1 to 4, as in `padding_1` to `padding_4`.
+    pub sphere: usize,
+    /// mm.
+    pub diameter: f64,
 }
 
 /// The bladder's lumen volume as `scene` holds it (cm^3): where every fill starts.
@@ -172,12 +185,16 @@ pub fn simulate_with(
     }
     let mut swept_iterations = 0;
     let mut s = parameterised(scene, p);
-    let motions: Vec<Motion> = padding
+    // Each motion's sphere number (1 to 4): spheres too small to push anything are left out.
+    let (spheres, motions): (Vec<usize>, Vec<Motion>) = padding
         .iter()
         .zip(p.padding)
-        .filter(|(_, d)| d / 2.0 > POINT)
-        .map(|(&c, d)| Motion { from: Sphere { center: c, radius: POINT }, to: Sphere { center: c, radius: d / 2.0 } })
-        .collect();
+        .enumerate()
+        .filter(|(_, (_, d))| d / 2.0 > POINT)
+        .map(|(k, (&c, d))| {
+            (k + 1, Motion { from: Sphere { center: c, radius: POINT }, to: Sphere { center: c, radius: d / 2.0 } })
+        })
+        .unzip();
     let split = |x: &[V], s: &Scene| -> Vec<Vec<V>> {
         let mut at = 0;
         s.bodies
@@ -198,6 +215,11 @@ pub fn simulate_with(
         let positions = split(&swept.positions, &s);
         swept_iterations = swept.iterations;
         if !swept.status.is_converged() {
+            let padding_stop = swept.limiting.map(|(k, _)| {
+                let m = &motions[k];
+                let radius = m.from.radius + (m.to.radius - m.from.radius) * swept.reached;
+                PaddingStop { sphere: spheres[k], diameter: 2.0 * radius }
+            });
             return Ok(Outcome {
                 status: swept.status,
                 stage: Stage::Padding,
@@ -205,6 +227,7 @@ pub fn simulate_with(
                 positions,
                 iterations: swept_iterations,
                 sweep_iterations: swept_iterations,
+                padding_stop,
                 steps: 0,
                 seconds: started.elapsed().as_secs_f64(),
             });
@@ -230,6 +253,7 @@ pub fn simulate_with(
         positions,
         iterations: swept_iterations + sim.stats.iterations,
         sweep_iterations: swept_iterations,
+        padding_stop: None,
         steps: sim.increments,
         seconds: started.elapsed().as_secs_f64(),
     })

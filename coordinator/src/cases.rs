@@ -184,6 +184,7 @@ pub fn simulate(scene: &Path, settings: &[(String, f64)], out: &Path, limits: Li
         "bladder_volume_cm3": scored.bladder_volume,
         "iterations": scored.iterations,
         "sweep_iterations": scored.sweep_iterations,
+        "padding_stop": scored.padding_stop,
         "seconds": { "wall": wall, "targets": prepared, "simulation": scored.simulation_seconds, "scoring": scored.scoring_seconds },
     });
     brachyfit_case::file::write_folder_atomically(out, |tmp: &Path| -> Result<()> {

@@ -78,8 +78,8 @@ pub struct Swept {
     pub steps: usize,
     pub iterations: usize,
     pub seconds: f64,
-    /// The sphere (index into the motions) whose clearance set the last step, and its
-    /// centre then: where the tissue resisted, when the sweep stops short.
+    /// When the sweep stops short, the sphere (index into the motions) whose clearance last
+    /// bounded a step, and its centre then: where the tissue resisted.
     pub limiting: Option<(usize, V)>,
 }
 
@@ -125,17 +125,19 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
     };
     let mut t = 0.0f64;
     let mut steps = 0;
-    let end = |status, positions, t, steps, ws: &Workspace| Swept {
+    // The sphere whose clearance last bounded a step.
+    let mut pacing: Option<usize> = None;
+    let end = |status, positions: Vec<V>, t, steps, ws: &Workspace, pacing: Option<usize>| Swept {
+        limiting: pacing.map(|k| (k, positions[centres[k]])),
         status,
         positions,
         reached: t,
         steps,
         iterations: ws.stats.iterations,
         seconds: started.elapsed().as_secs_f64(),
-        limiting: None,
     };
     if let Some(status) = classify(&system, &x) {
-        return Ok(end(status, x, t, steps, &ws));
+        return Ok(end(status, x, t, steps, &ws, None));
     }
     // The equilibrium before `x` and its `t`: the tissue's velocity along the sweep, which
     // predicts the next equilibrium.
@@ -143,7 +145,7 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
     let mut last_dt: Option<f64> = None;
     while t < 1.0 {
         if steps >= options.max_steps {
-            return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws));
+            return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws, pacing));
         }
         // The step each sphere's clearance allows with the tissue held where it is; after a
         // step, twice that step, the tissue carried along at its last velocity.
@@ -157,6 +159,9 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
                 }
                 dt = dt.min(options.fraction * clearance / speed[k]);
             }
+        }
+        if limiting.0 != usize::MAX {
+            pacing = Some(limiting.0);
         }
         if let Some(last) = last_dt {
             dt = dt.max(2.0 * last).min(1.0 - t);
@@ -176,9 +181,7 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
             // A step this short means the tissue no longer gives way before a sphere:
             // pinned against a wall or fixed nodes, or no equilibrium found near it.
             if !(dt > options.min_step) {
-                let mut swept = end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws);
-                swept.limiting = centres.get(limiting.0).map(|&c| (limiting.0, swept.positions[c]));
-                return Ok(swept);
+                return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws, pacing));
             }
             let Some((mut trial, reached)) =
                 predict(&system, &x, previous.as_ref().map(|(p, tp)| (p.as_slice(), *tp)), t, dt)
@@ -224,11 +227,11 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
                 }
                 End::Deadline { residual } => {
                     let seconds = started.elapsed().as_secs_f64();
-                    return Ok(end(Status::Timeout { residual, seconds }, x, t, steps, &ws));
+                    return Ok(end(Status::Timeout { residual, seconds }, x, t, steps, &ws, pacing));
                 }
                 End::Budget { .. } => {
                     // Graded as the share of the path still to go, as a sweep that gives up.
-                    return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws));
+                    return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws, pacing));
                 }
                 failed => {
                     tracing::debug!(t = s, dt, ?failed, "sweep step failed; halving it");
@@ -238,7 +241,8 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
                     }
                     bisections += 1;
                     if bisections > options.max_bisections || failed == End::NonFinite {
-                        return Ok(end(Status::NotConverged { residual: failed.residual() }, x, t, steps, &ws));
+                        let residual = failed.residual();
+                        return Ok(end(Status::NotConverged { residual }, x, t, steps, &ws, pacing));
                     }
                     dt /= 2.0;
                 }
@@ -247,7 +251,8 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
     }
     let status = classify(&system, &x).unwrap_or(Status::Converged { residual: 0.0 });
     tracing::debug!(steps, stats = ?ws.stats, "sweep done");
-    Ok(end(status, x, t, steps, &ws))
+    let pacing = if status.is_converged() { None } else { pacing };
+    Ok(end(status, x, t, steps, &ws, pacing))
 }
 
 /// The start of the step from `t` to `t + dt`: every node at `x`, the spheres' centres
@@ -339,19 +344,24 @@ mod tests {
         assert!(!spheres_clear(&x, &[sphere(3.0, 1.0)], &[sphere(3.0, 2.5)], &wall, 0.5));
     }
 
-    /// A sphere grown and moved inside a hollow ball stretches the ball's lumen around it
-    /// and never touches the wall.
-    #[test]
-    fn a_growing_sphere_opens_a_hollow_ball() {
+    /// A hollow ball, lumen radius 6 mm and outer 9, held by its bottom nodes (below
+    /// z = -8) as the organs are held.
+    fn held_ball() -> Scene {
         let mesh = spherical_shell(6.0, 9.0, 6, 2);
         let mut body = Body::new("ball", mesh, Material::new(crate::material::Model::NeoHookean, 0.01, 0.45));
-        // Hold the ball by its bottom nodes, as the organs are held.
         for (a, x) in body.mesh.nodes.iter().enumerate() {
             if x.z < -8.0 {
                 body.fixed[a] = 0b111;
             }
         }
-        let scene = Scene { bodies: vec![body], ..Default::default() };
+        Scene { bodies: vec![body], ..Default::default() }
+    }
+
+    /// A sphere grown and moved inside a hollow ball stretches the ball's lumen around it
+    /// and never touches the wall.
+    #[test]
+    fn a_growing_sphere_opens_a_hollow_ball() {
+        let scene = held_ball();
         let from = Sphere { center: Vector3::zeros(), radius: 0.1 };
         let to = Sphere { center: Vector3::new(0.0, 0.0, 1.0), radius: 6.5 };
         let s = sweep(&scene, &[Motion { from, to }], &SweepOptions::default()).unwrap();
@@ -367,5 +377,25 @@ mod tests {
             .fold(f64::INFINITY, f64::min);
         assert!(inner > to.radius, "lumen wall at {inner} from the centre, sphere radius {}", to.radius);
         assert!(inner < to.radius + 0.5 + 1e-9, "lumen wall not pushed out: {inner}");
+    }
+
+    /// A sphere grown through a wall held by fixed nodes cannot be swept in: the sweep stops
+    /// short of it and names that sphere, not the one beside it that touches nothing.
+    #[test]
+    fn a_sphere_pressing_tissue_against_fixed_nodes_stops_the_sweep_and_is_named() {
+        let scene = held_ball();
+        let at = |z: f64, radius: f64| Sphere { center: Vector3::new(0.0, 0.0, z), radius };
+        // The second reaches 9.5 mm down, past the fixed outer wall at 9.
+        let motions =
+            [Motion { from: at(2.0, 0.1), to: at(2.0, 1.0) }, Motion { from: at(-3.0, 0.1), to: at(-3.0, 6.5) }];
+        let mut options = SweepOptions::default();
+        options.newton.budget = Some(150);
+        let s = sweep(&scene, &motions, &options).unwrap();
+        assert!(!s.status.is_converged() && s.reached < 1.0, "{:?} at {}", s.status, s.reached);
+        let Some((k, centre)) = s.limiting else { panic!("no sphere named: {s:?}") };
+        assert_eq!(k, 1, "{s:?}");
+        assert_eq!(centre, motions[1].from.center);
+        let radius = 0.1 + 6.4 * s.reached;
+        assert!(3.0 + radius < 9.0, "the sphere reached {radius} mm, into the fixed wall");
     }
 }

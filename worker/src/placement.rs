@@ -30,6 +30,7 @@ impl Evaluator for Placement {
             "bladder_volume": s.bladder_volume,
             "iterations": s.iterations,
             "sweep_iterations": s.sweep_iterations,
+            "padding_stop": s.padding_stop,
             "simulation_seconds": s.simulation_seconds,
             "scoring_seconds": s.scoring_seconds,
         });
