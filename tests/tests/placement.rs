@@ -61,7 +61,13 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
     let case = out.join("case");
     picture(&case.join("front"), (900, 900));
     picture(&case.join("views"), (1500, 620));
+    picture(&case.join("progress"), (900, 700));
+    let progress = std::fs::read_to_string(case.join("progress.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        progress.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert!(!rows.is_empty() && rows.windows(2).all(|w| w[1][0] != w[0][0] || w[1][2] >= w[0][2]), "{progress}");
     let page = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(page.contains("Hypervolume (the area"), "{page}");
     assert!(page.contains("same bits") && !page.contains("different bits"), "{page}");
     assert!(page.contains("Outcomes: ") && page.contains(" while "), "how the evaluations ended: {page}");
     let table = std::fs::read_to_string(case.join("solutions.csv")).unwrap();

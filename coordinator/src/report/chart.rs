@@ -22,7 +22,7 @@ pub struct FrontChart<'a> {
 }
 
 /// A range around `values` padded by a tenth of its span (at least 0.02), within `[lo, hi]`.
-fn range(values: impl Iterator<Item = f64>, lo: f64, hi: f64) -> std::ops::Range<f64> {
+pub(super) fn range(values: impl Iterator<Item = f64>, lo: f64, hi: f64) -> std::ops::Range<f64> {
     let (mut a, mut b) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in values.filter(|v| v.is_finite()) {
         a = a.min(v);
@@ -38,22 +38,30 @@ fn range(values: impl Iterator<Item = f64>, lo: f64, hi: f64) -> std::ops::Range
 type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// Both panels' axes: units in the descriptions, the grid's minor lines thinned.
-fn axes<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, x: &str, y: &str) -> Result<()> {
-    chart
-        .configure_mesh()
-        .max_light_lines(1)
-        .x_desc(x)
-        .y_desc(y)
-        .label_style((FAMILY, 15))
-        .axis_desc_style((FAMILY, 17))
-        .draw()
-        .map_err(error)
+pub(super) fn axes<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, x: &str, y: &str) -> Result<()> {
+    axes_counting(chart, x, y, false)
+}
+
+/// `axes`, with the x axis labelled in whole numbers where it `counts` (evaluations).
+pub(super) fn axes_counting<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    x: &str,
+    y: &str,
+    counts: bool,
+) -> Result<()> {
+    let whole = |v: &f64| format!("{v:.0}");
+    let mut mesh = chart.configure_mesh();
+    mesh.max_light_lines(1).x_desc(x).y_desc(y).label_style((FAMILY, 15)).axis_desc_style((FAMILY, 17));
+    if counts {
+        mesh.x_label_formatter(&whole);
+    }
+    mesh.draw().map_err(error)
 }
 
 /// Of `corners`, the first whose legend box covers the fewest of the panel's `points`: where
 /// a front's points fall changes from case to case, and a legend in a fixed corner hid the
 /// bladder's largest RMS distance of a patient1-utrecht run (session 21).
-fn clear_corner<'a, DB: DrawingBackend + 'a>(
+pub(super) fn clear_corner<'a, DB: DrawingBackend + 'a>(
     chart: &Chart<'a, DB>,
     points: &[(f64, f64)],
     labels: &[String],
@@ -79,7 +87,10 @@ fn clear_corner<'a, DB: DrawingBackend + 'a>(
 }
 
 /// Both panels' legends, at `position`.
-fn legend<'a, DB: DrawingBackend + 'a>(chart: &mut Chart<'a, DB>, position: SeriesLabelPosition) -> Result<()> {
+pub(super) fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    position: SeriesLabelPosition,
+) -> Result<()> {
     chart
         .configure_series_labels()
         .label_font((FAMILY, 14))
@@ -195,7 +206,7 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
 }
 
 /// `label` kept in `labels` for sizing the legend, and returned for the series.
-fn last(labels: &mut Vec<String>, label: String) -> String {
+pub(super) fn last(labels: &mut Vec<String>, label: String) -> String {
     labels.push(label.clone());
     label
 }

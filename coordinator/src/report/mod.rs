@@ -13,6 +13,7 @@ mod deformation;
 pub mod figure;
 pub mod front;
 mod page;
+pub mod progress;
 mod views;
 
 use crate::store::Store;
@@ -190,6 +191,8 @@ pub struct Written {
     pub start_dice: [f64; 2],
     pub start_rms: [f64; 2],
     pub resimulated: Vec<Resimulated>,
+    pub progress: Vec<progress::RunProgress>,
+    pub start_hypervolume: f64,
 }
 
 fn write(dir: &Path, cases: &[Case], chosen: Option<Id>, threads: usize) -> Result<Vec<String>> {
@@ -256,6 +259,12 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
     let chart_data =
         chart::FrontChart { case: &case.name, solutions: &case.solutions, fronts: &fronts, start_dice, start_rms };
     render!(&out.join("front"), chart::SIZE, |root: &_| chart::draw(root, &chart_data))?;
+    let progress = progress::progress(&case.solutions);
+    let start_hypervolume = progress::start_hypervolume(start_dice);
+    let progress_data = progress::ProgressChart { case: &case.name, runs: &progress, start: start_hypervolume };
+    render!(&out.join("progress"), progress::SIZE, |root: &_| progress::draw(root, &progress_data))?;
+    let path = out.join("progress.csv");
+    std::fs::write(&path, progress::csv(&progress)).with_context(|| format!("writing {}", path.display()))?;
     let targets = b.targets.labels().map_err(anyhow::Error::msg)?;
     let labels = [b.targets.vagina_uterus, b.targets.bladder];
     let mut shown = Vec::new();
@@ -279,7 +288,7 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
         deformation::write(&dir.join(format!("solution-{id}")), b, &scored.positions, &targets)?;
     }
 
-    Ok(Written { folder: folder.to_string(), fronts, start_dice, start_rms, resimulated })
+    Ok(Written { folder: folder.to_string(), fronts, start_dice, start_rms, resimulated, progress, start_hypervolume })
 }
 
 fn resimulate(evaluation: &Evaluation, s: &Solution) -> Resimulated {

@@ -132,10 +132,13 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             );
         }
         let folder = &w.folder;
+        let progress = escape(&progress_line(w));
         let _ = write!(
             h,
             "<p><a href=\"{folder}/front.svg\"><img src=\"{folder}/front.png\" width=\"600\"></a></p>\
              <p><a href=\"{folder}/views.svg\"><img src=\"{folder}/views.png\"></a></p>\
+             <p><a href=\"{folder}/progress.svg\"><img src=\"{folder}/progress.png\" width=\"600\"></a></p>\
+             <p>{progress}</p>\
              <table><tr><th></th><th class=\"l\">solution</th>"
         );
         for k in 0..placement::NAMES.len() {
@@ -189,6 +192,28 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
     }
     h.push_str("</body></html>\n");
     write_file(&dir.join("index.html"), &h)
+}
+
+/// Where each run's hypervolume stands and when it last grew: whether more evaluations
+/// were still buying anything.
+fn progress_line(w: &Written) -> String {
+    let runs: Vec<String> = w
+        .progress
+        .iter()
+        .map(|r| {
+            let n = r.hypervolume.len();
+            let h = r.hypervolume.last().copied().unwrap_or(0.0);
+            match r.last_improved() {
+                Some(k) => format!("run {}: {h:.4} after {n} evaluations, last grown at evaluation {k}", r.run),
+                None => format!("run {}: no success in {n} evaluations", r.run),
+            }
+        })
+        .collect();
+    format!(
+        "Hypervolume (the area the front dominates in Dice space from 0, 0; the pre-optimisation state alone {:.4}): {}.",
+        w.start_hypervolume,
+        runs.join("; ")
+    )
 }
 
 /// How the evaluations ended, by status and stage, with their mean seconds: where a
