@@ -165,12 +165,12 @@ pub async fn status(remote: &Remote<'_>) -> Result<StatusReply> {
 
 pub fn print_status(s: &StatusReply) {
     println!(
-        "{:>5} {:>5} {:>6} {:>5} {:>12} {:>8} {:>8} {:>10} {:>21}",
-        "run", "study", "seed", "gen", "evaluations", "archive", "done", "s/eval", "10%-90% s/eval"
+        "{:>5} {:>5} {:>6} {:>5} {:>12} {:>8} {:>12} {:>8} {:>10} {:>21}",
+        "run", "study", "seed", "gen", "evaluations", "archive", "hypervolume", "done", "s/eval", "10%-90% s/eval"
     );
     for r in &s.runs {
         println!(
-            "{:>5} {:>5} {:>6} {:>5} {:>5}/{:<6} {:>8} {:>8} {:>10.2e} {:>10.2e}-{:<10.2e}",
+            "{:>5} {:>5} {:>6} {:>5} {:>5}/{:<6} {:>8} {:>12} {:>8} {:>10.2e} {:>10.2e}-{:<10.2e}",
             r.run_id,
             r.study_id,
             r.seed,
@@ -178,6 +178,7 @@ pub fn print_status(s: &StatusReply) {
             r.evaluations,
             r.budget,
             r.archive_size,
+            r.hypervolume.map_or_else(|| "-".into(), |h| format!("{h:.4}")),
             r.finished,
             r.seconds_per_evaluation_median,
             r.seconds_per_evaluation_p10,
@@ -297,11 +298,13 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
     let tty = progress && std::io::stderr().is_terminal();
     let mut last_line = Instant::now();
     let interrupted = loop {
-        let (done, evals, budget) = {
+        let (done, evals, budget, hypervolume) = {
             let d = shared.dispatcher.lock().await;
             let s = d.summaries().into_iter().find(|s| s.run_id == run_id).context("run vanished")?;
-            (s.finished, s.evaluations, s.budget)
+            (s.finished, s.evaluations, s.budget, s.hypervolume)
         };
+        // How far the front has got, for a reader deciding whether the budget still buys.
+        let front = hypervolume.map_or_else(String::new, |h| format!(", hypervolume {h:.4}"));
         let base = *first.get_or_insert(evals);
         let secs = started.elapsed().as_secs_f64();
         let rate = (evals - base) as f64 / secs.max(1e-9);
@@ -310,7 +313,7 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
             let width = 30usize;
             let filled = ((width as f64 * evals as f64 / budget as f64) as usize).min(width);
             eprint!(
-                "\r[{}{}] {evals}/{budget} evaluations  {}  ETA {eta}   ",
+                "\r[{}{}] {evals}/{budget} evaluations{front}  {}  ETA {eta}   ",
                 "#".repeat(filled),
                 " ".repeat(width - filled),
                 pace(rate)
@@ -318,7 +321,7 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
             let _ = std::io::stderr().flush();
         } else if progress && (done || last_line.elapsed() >= Duration::from_secs(10)) {
             // Logs and batch jobs get a line every ten seconds instead of a redrawn bar.
-            eprintln!("{evals}/{budget} evaluations, {}, ETA {eta}", pace(rate));
+            eprintln!("{evals}/{budget} evaluations{front}, {}, ETA {eta}", pace(rate));
             last_line = Instant::now();
         }
         if done {

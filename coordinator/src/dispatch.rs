@@ -21,6 +21,7 @@ use tracing::{info, warn};
 
 use crate::commit::Committer;
 use crate::optimizer::{Config, Mamalgam};
+use crate::quality;
 use crate::store::{Evaluation, Pending, Store};
 use brachyfit_common::outcome::Outcome;
 use brachyfit_common::problem::ProblemSpec;
@@ -79,6 +80,8 @@ struct Run {
     study_id: i64,
     seed: u64,
     problem: String,
+    /// Where the problem's fronts are measured (`quality`), if brachyfit knows.
+    reference: Option<[f64; 2]>,
     budget: u64,
     opt: Mamalgam,
     /// The newest generation whose opening state is durable; tasks of a later one are
@@ -99,6 +102,8 @@ pub struct RunSummary {
     pub budget: u64,
     pub finished: bool,
     pub archive_size: usize,
+    /// The archive's hypervolume (`quality`); `None` where the problem has no reference.
+    pub hypervolume: Option<f64>,
     pub seconds_median: f64,
     /// The 10th and 90th percentiles of the evaluation times: their spread.
     pub seconds_p10: f64,
@@ -128,9 +133,16 @@ impl Dispatcher {
         let epoch = store.next_epoch().await?;
         let mut runs = BTreeMap::new();
         let mut problems = HashMap::new();
+        let mut references = HashMap::new();
         for row in store.runs().await? {
             if !problems.contains_key(&row.problem) {
                 let def = store.problem(&row.problem).await?.context("a run names a problem the store lacks")?;
+                // A definition this build cannot read still serves its workers; only its
+                // hypervolume goes unmeasured.
+                references.insert(
+                    row.problem.clone(),
+                    ProblemSpec::from_json(&def).ok().and_then(|s| quality::reference(&s)),
+                );
                 problems.insert(row.problem.clone(), def);
             }
             let mut opt = store.latest_state(row.id).await?;
@@ -150,6 +162,7 @@ impl Dispatcher {
                 Run {
                     study_id: row.study_id,
                     seed: row.seed,
+                    reference: references[&row.problem],
                     problem: row.problem,
                     budget: row.budget,
                     committed: Arc::new(AtomicU64::new(opt.generation())),
@@ -252,6 +265,7 @@ impl Dispatcher {
                     study_id: study,
                     seed,
                     problem: digest.clone(),
+                    reference: quality::reference(spec),
                     budget,
                     committed: Arc::new(AtomicU64::new(opt.generation())),
                     opt,
@@ -511,6 +525,9 @@ impl Dispatcher {
                     budget: r.budget,
                     finished: r.opt.is_finished(),
                     archive_size: r.opt.archive().len(),
+                    hypervolume: r.reference.map(|reference| {
+                        quality::hypervolume(r.opt.archive().iter().map(|e| e.objectives.as_slice()), reference)
+                    }),
                     seconds_median: percentile(&s, 0.5),
                     seconds_p10: percentile(&s, 0.1),
                     seconds_p90: percentile(&s, 0.9),

@@ -8,6 +8,7 @@ pub mod commit;
 pub mod daemon;
 pub mod dispatch;
 pub mod optimizer;
+pub mod quality;
 pub mod report;
 pub mod service;
 pub mod store;

@@ -289,6 +289,7 @@ impl Admin for Shared {
                 budget: s.budget,
                 finished: s.finished,
                 archive_size: s.archive_size as u32,
+                hypervolume: s.hypervolume,
                 seconds_per_evaluation_median: s.seconds_median,
                 seconds_per_evaluation_p10: s.seconds_p10,
                 seconds_per_evaluation_p90: s.seconds_p90,

@@ -5,7 +5,8 @@
 use std::time::Duration;
 
 use brachyfit_common::benchmark::Kind;
-use brachyfit_tests::{Daemon, Lcg, Scratch, Worker, bits, parse_front, reference_front};
+use brachyfit_common::hypervolume::hypervolume_2d;
+use brachyfit_tests::{Daemon, Lcg, Scratch, Worker, bits, checked, parse_front, reference_front};
 
 const BUDGET: u64 = 20_000;
 const SEED: u64 = 7;
@@ -15,6 +16,12 @@ fn check_result(scratch: &Scratch, d: &Daemon) {
     let want = reference_front(Kind::Zdt1, 10, BUDGET, SEED);
     assert!(!want.is_empty());
     assert_eq!(bits(&got), bits(&want), "front differs from the uninterrupted run");
+
+    // `brachyfit status` measures the same front: its archive's hypervolume below (1.1, 1.1).
+    let status = checked(d.cli(&["status"]), "status");
+    let row: Vec<&str> = status.lines().nth(1).expect("a run's row").split_whitespace().collect();
+    let points: Vec<[f64; 2]> = got.iter().map(|&(a, b)| [a, b]).collect();
+    assert_eq!(row[6], format!("{:.4}", hypervolume_2d(&points, [1.1, 1.1])), "{status}");
 
     brachyfit_tests::assert_each_evaluation_once(&d.export("evaluations", &scratch.0), BUDGET);
 }

@@ -184,8 +184,11 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     let budget = "6";
     let iterations = "12";
     let args = ["run", "--scene", scene, "--budget", budget, "--iterations", iterations, "--workers", "2"];
-    let done = last_json(&run("brachyfit", &[&args[..], &["--db", db.to_str().unwrap()]].concat()));
+    let out = run("brachyfit", &[&args[..], &["--db", db.to_str().unwrap()]].concat());
+    let done = last_json(&out);
     assert_eq!(done["evaluations"], 6, "{done}");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(log.contains("6/6 evaluations, hypervolume "), "the last progress line measures the front: {log}");
     let csv = scratch.path("evaluations.csv");
     let export = ["export", "--db", db.to_str().unwrap(), "--run", "1", "--what", "evaluations"];
     let out = run("brachyfit", &[&export[..], &["--out", csv.to_str().unwrap()]].concat());
@@ -239,6 +242,8 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     }
     let status = String::from_utf8(daemon.cli(&["status"]).stdout).unwrap();
     assert_eq!(status.lines().count(), 4, "a header, two runs, the workers: {status}");
+    let measured = status.lines().skip(1).take(2).all(|l| l.split_whitespace().nth(6) == Some("0.0000"));
+    assert!(measured, "a placement's front is measured in Dice space, at 0 before any result: {status}");
     // The study's experiment in one command: a study per case, the runs seeded 1 to N. A
     // scene that cannot be read stops it before anything is submitted.
     let missing = scratch.path("missing.scene");

@@ -12,8 +12,7 @@ use brachyfit_common::benchmark::{Benchmark, Kind};
 use brachyfit_common::hypervolume::hypervolume_2d;
 use brachyfit_common::outcome::Outcome;
 
-/// The ZDT literature's reference point, used for every problem here.
-pub const REFERENCE: [f64; 2] = [1.1, 1.1];
+pub use crate::quality::BENCHMARK_REFERENCE as REFERENCE;
 /// Samples of the true front for its hypervolume: error below 1e-6 relative.
 const FRONT_SAMPLES: usize = 1_000_001;
 

@@ -3,6 +3,7 @@
 //! selection, and the solution with the best average Dice. Pure: it reads records and
 //! returns indices, so it is tested without a database.
 
+use crate::quality::DICE_REFERENCE;
 use brachyfit_common::hypervolume::greedy_subset;
 use brachyfit_common::pareto::dominates;
 use std::fmt;
@@ -103,7 +104,7 @@ pub fn fronts(solutions: &[Solution]) -> Fronts {
     // Equal points add no hypervolume twice, so a front of repeats still selects one of each.
     let points: Vec<[f64; 2]> = aggregated.iter().map(|&i| solutions[i].objectives).collect();
     let mut selected: Vec<usize> =
-        greedy_subset(&points, [1.0, 1.0], SELECTED).into_iter().map(|k| aggregated[k]).collect();
+        greedy_subset(&points, DICE_REFERENCE, SELECTED).into_iter().map(|k| aggregated[k]).collect();
     if selected.is_empty() {
         // A front at Dice 0 adds no hypervolume; its first point still stands for it.
         selected.extend(aggregated.first());

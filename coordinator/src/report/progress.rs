@@ -10,6 +10,7 @@
 use super::chart::{axes_counting, clear_corner, last, legend, range};
 use super::figure::{FAMILY, error};
 use super::front::Solution;
+use crate::quality::DICE_REFERENCE as REFERENCE;
 use anyhow::Result;
 use brachyfit_common::hypervolume::hypervolume_2d;
 use brachyfit_common::pareto::dominates;
@@ -17,9 +18,6 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 pub const SIZE: (u32, u32) = (900, 700);
-
-/// Objective space's reference point: Dice 0 on both organs.
-const REFERENCE: [f64; 2] = [1.0, 1.0];
 
 /// One run's progress, its evaluations with a result in store order (generation, then
 /// index: the order the optimiser asked for them, whichever worker finished first).
@@ -165,17 +163,16 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &ProgressChart
         true,
     )?;
     let label = "a generation's evaluations that succeeded".to_string();
-    for (k, r) in c.runs.iter().enumerate() {
-        let points: Vec<(f64, f64)> = r.generations.iter().map(|&(_, n, share)| (n as f64, share)).collect();
-        lower.draw_series(LineSeries::new(points.clone(), ink.stroke_width(1))).map_err(error)?;
-        let series = lower.draw_series(points.into_iter().map(|p| Circle::new(p, 4, ink.filled()))).map_err(error)?;
+    let shares: Vec<Vec<(f64, f64)>> =
+        c.runs.iter().map(|r| r.generations.iter().map(|&(_, n, share)| (n as f64, share)).collect()).collect();
+    for (k, points) in shares.iter().enumerate() {
+        lower.draw_series(LineSeries::new(points.iter().copied(), ink.stroke_width(1))).map_err(error)?;
+        let series = lower.draw_series(points.iter().map(|&p| Circle::new(p, 4, ink.filled()))).map_err(error)?;
         if k == 0 {
             series.label(label.clone()).legend(move |(x, y)| Circle::new((x + 10, y), 4, ink.filled()));
         }
     }
-    let points: Vec<(f64, f64)> =
-        c.runs.iter().flat_map(|r| r.generations.iter().map(|&(_, n, share)| (n as f64, share))).collect();
-    let corner = clear_corner(&lower, &points, &[label], corners);
+    let corner = clear_corner(&lower, &shares.concat(), &[label], corners);
     legend(&mut lower, corner)?;
     Ok(())
 }
