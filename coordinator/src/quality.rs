@@ -27,7 +27,7 @@ pub fn reference(spec: &ProblemSpec) -> Option<[f64; 2]> {
 /// The hypervolume of a front of two-objective vectors below `reference`; 0 for no points.
 pub fn hypervolume<'a>(front: impl IntoIterator<Item = &'a [f64]>, reference: [f64; 2]) -> f64 {
     let points: Vec<[f64; 2]> = front.into_iter().filter(|f| f.len() == 2).map(|f| [f[0], f[1]]).collect();
-    if points.is_empty() { 0.0 } else { hypervolume_2d(&points, reference) }
+    hypervolume_2d(&points, reference)
 }
 
 #[cfg(test)]

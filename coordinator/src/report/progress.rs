@@ -71,8 +71,7 @@ pub fn progress(solutions: &[Solution]) -> Vec<RunProgress> {
                 front.push(p);
             }
         }
-        let h = if front.is_empty() { 0.0 } else { hypervolume_2d(&front, REFERENCE) };
-        r.hypervolume.push(h);
+        r.hypervolume.push(hypervolume_2d(&front, REFERENCE));
     }
     close(&mut runs, generation);
     runs
