@@ -22,10 +22,28 @@ fn target_dir() -> PathBuf {
 pub fn binary(name: &str) -> PathBuf {
     static BUILT: std::sync::OnceLock<()> = std::sync::OnceLock::new();
     BUILT.get_or_init(|| {
-        // The whole workspace's binaries, once per test process, so that dependency
-        // features resolve as for `cargo test --workspace` and nothing is compiled twice.
+        // The whole workspace's binaries, once per test process, with dependency features
+        // resolved as for `cargo test --workspace`, so that nothing is compiled twice:
+        // `--bins` alone leaves out dev-dependencies' features (tokio's `test-util`, which
+        // the worker's tests ask for), and every crate above tokio would be built again.
+        // Naming the examples (one, built by `cargo test` already) is what makes cargo
+        // resolve them in.
         let mut cmd = Command::new(env!("CARGO"));
-        cmd.args(["build", "--quiet", "--workspace", "--bins"]);
+        cmd.args(["build", "--quiet", "--workspace", "--bins", "--examples"]);
+        // Cargo gives this test process its own package's variables (CARGO_PKG_NAME,
+        // CARGO_MANIFEST_DIR, ...). Build scripts that watch them (ring's does) would see
+        // them change from the outer `cargo test` and run again, rebuilding everything
+        // above ring here (100 s of a clean CI run) and once more at the next `cargo test`.
+        for (key, _) in std::env::vars_os() {
+            let key = key.to_string_lossy();
+            let package =
+                ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_CRATE_", "CARGO_BIN_", "CARGO_CFG_", "CARGO_FEATURE_"];
+            if package.iter().any(|p| key.starts_with(p))
+                || ["CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "OUT_DIR"].contains(&&*key)
+            {
+                cmd.env_remove(&*key);
+            }
+        }
         if target_dir().ends_with("release") {
             cmd.arg("--release");
         }
