@@ -33,7 +33,7 @@ pub fn binary(name: &str) -> PathBuf {
         // Cargo gives this test process its own package's variables (CARGO_PKG_NAME,
         // CARGO_MANIFEST_DIR, ...). Build scripts that watch them (ring's does) would see
         // them change from the outer `cargo test` and run again, rebuilding everything
-        // above ring here (100 s of a clean CI run) and once more at the next `cargo test`.
+        // above ring here (100 s of a clean run) and once more at the next `cargo test`.
         for (key, _) in std::env::vars_os() {
             let key = key.to_string_lossy();
             let package =
