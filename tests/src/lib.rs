@@ -34,13 +34,10 @@ pub fn binary(name: &str) -> PathBuf {
         // CARGO_MANIFEST_DIR, ...). Build scripts that watch them (ring's does) would see
         // them change from the outer `cargo test` and run again, rebuilding everything
         // above ring here (100 s of a clean run) and once more at the next `cargo test`.
+        let package = ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_CRATE_NAME", "CARGO_BIN_NAME", "CARGO_PRIMARY_PACKAGE"];
         for (key, _) in std::env::vars_os() {
             let key = key.to_string_lossy();
-            let package =
-                ["CARGO_PKG_", "CARGO_MANIFEST_", "CARGO_CRATE_", "CARGO_BIN_", "CARGO_CFG_", "CARGO_FEATURE_"];
-            if package.iter().any(|p| key.starts_with(p))
-                || ["CARGO_PRIMARY_PACKAGE", "CARGO_TARGET_TMPDIR", "OUT_DIR"].contains(&&*key)
-            {
+            if package.iter().any(|p| key.starts_with(p)) || key == "CARGO_TARGET_TMPDIR" || key == "OUT_DIR" {
                 cmd.env_remove(&*key);
             }
         }
