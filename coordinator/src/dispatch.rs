@@ -23,7 +23,7 @@ use crate::commit::Committer;
 use crate::optimizer::{Config, Mamalgam};
 use crate::quality;
 use crate::store::{Evaluation, Pending, Store};
-use brachyfit_common::outcome::Outcome;
+use brachyfit_common::outcome::{Class, Outcome};
 use brachyfit_common::problem::ProblemSpec;
 
 /// A task handed to a worker.
@@ -91,6 +91,9 @@ struct Run {
     attempts: HashMap<u32, u32>,
     /// Evaluation wall times reported by workers, for status.
     seconds: Vec<f64>,
+    /// The open generation's feasible objectives so far. The archive takes a generation in
+    /// only when it closes, up to an hour of a placement run, so status measures these too.
+    open_front: Vec<Vec<f64>>,
 }
 
 pub struct RunSummary {
@@ -102,7 +105,8 @@ pub struct RunSummary {
     pub budget: u64,
     pub finished: bool,
     pub archive_size: usize,
-    /// The archive's hypervolume (`quality`); `None` where the problem has no reference.
+    /// The hypervolume (`quality`) of the archive and the open generation's feasible
+    /// results; `None` where the problem has no reference.
     pub hypervolume: Option<f64>,
     pub seconds_median: f64,
     /// The 10th and 90th percentiles of the evaluation times: their spread.
@@ -149,9 +153,14 @@ impl Dispatcher {
             let open = opt.generation();
             let recorded = store.evaluations(row.id, Some(open)).await?;
             let mut seconds = Vec::new();
+            let mut open_front = Vec::new();
             for e in &recorded {
-                opt.tell(e.index as usize, outcome_of(e))
-                    .with_context(|| format!("run {}: replaying results", row.id))?;
+                let outcome = outcome_of(e);
+                let feasible = feasible_objectives(&outcome);
+                // A state is committed with the result that closes its generation, so a
+                // replay never closes one.
+                opt.tell(e.index as usize, outcome).with_context(|| format!("run {}: replaying results", row.id))?;
+                open_front.extend(feasible);
                 seconds.push(e.seconds);
             }
             if !recorded.is_empty() {
@@ -169,6 +178,7 @@ impl Dispatcher {
                     opt,
                     attempts: HashMap::new(),
                     seconds,
+                    open_front,
                 },
             );
         }
@@ -271,6 +281,7 @@ impl Dispatcher {
                     opt,
                     attempts: HashMap::new(),
                     seconds: Vec::new(),
+                    open_front: Vec::new(),
                 },
             );
         }
@@ -444,13 +455,16 @@ impl Dispatcher {
         };
         let run = self.runs.get_mut(&r.run_id).expect("checked above");
         let params = run.opt.ask()[r.index as usize].params.clone();
+        let feasible = feasible_objectives(&outcome);
         let closed = match run.opt.tell(r.index as usize, outcome) {
             Ok(closed) => closed,
             Err(e) => return (self.reject(&r, e.to_string()), None),
         };
         run.seconds.push(r.seconds);
+        run.open_front.extend(feasible);
         if closed {
             run.attempts.clear();
+            run.open_front.clear();
             info!(run = r.run_id, generation = r.generation, finished = run.opt.is_finished(), "generation closed");
         }
         let next_state = closed
@@ -526,7 +540,8 @@ impl Dispatcher {
                     finished: r.opt.is_finished(),
                     archive_size: r.opt.archive().len(),
                     hypervolume: r.reference.map(|reference| {
-                        quality::hypervolume(r.opt.archive().iter().map(|e| e.objectives.as_slice()), reference)
+                        let archived = r.opt.archive().iter().map(|e| e.objectives.as_slice());
+                        quality::hypervolume(archived.chain(r.open_front.iter().map(Vec::as_slice)), reference)
                     }),
                     seconds_median: percentile(&s, 0.5),
                     seconds_p10: percentile(&s, 0.1),
@@ -545,6 +560,11 @@ pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((q * sorted.len() as f64) as usize).min(sorted.len() - 1)]
 }
 
+/// The objectives of a feasible outcome, the only kind the archive takes.
+fn feasible_objectives(outcome: &Outcome) -> Option<Vec<f64>> {
+    (outcome.class() == Class::Feasible).then(|| outcome.objectives().unwrap_or(&[]).to_vec())
+}
+
 /// The outcome a stored evaluation stands for.
 pub fn outcome_of(e: &Evaluation) -> Outcome {
     match (&e.objectives, e.violation) {
@@ -552,5 +572,55 @@ pub fn outcome_of(e: &Evaluation) -> Outcome {
             Outcome::Evaluated { objectives: objectives.clone(), violation }
         }
         _ => Outcome::Failed { reason: e.error.clone().unwrap_or_else(|| "failed".into()) },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use brachyfit_common::benchmark::Kind;
+    use brachyfit_common::hypervolume::hypervolume_2d;
+
+    /// Status measures the open generation's feasible results before the archive takes
+    /// them in, and measures the same after a restart has replayed them from the store.
+    #[tokio::test]
+    async fn status_hypervolume_counts_the_open_generation_across_a_restart() {
+        let dir = std::env::temp_dir().join(format!("brachyfit-dispatch-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let db = dir.join("runs.db");
+        let timeout = Duration::from_secs(60);
+        let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
+        let mut d = Dispatcher::load(Store::open(&db, true).await.unwrap(), timeout).await.unwrap();
+        d.submit_study("open", &spec, &[1], 1_000).await.unwrap();
+        // The infeasible result would dominate the whole box if it were counted.
+        let results = [([0.2, 0.6], 0.0), ([0.5, 0.1], 0.0), ([0.0, 0.0], 1.0)];
+        let tasks = d.lease("w", &[spec.digest()], results.len(), Instant::now());
+        assert_eq!(tasks.len(), results.len());
+        for (t, (objectives, violation)) in tasks.iter().zip(results) {
+            let (verdict, done) = d.submit(Report {
+                worker: "w".into(),
+                lease_id: t.lease_id,
+                run_id: t.run_id,
+                generation: t.generation,
+                index: t.index,
+                objectives: objectives.to_vec(),
+                violation,
+                error: None,
+                seconds: 1.0,
+                problem: t.problem.clone(),
+                details: None,
+            });
+            assert_eq!(verdict, Verdict::Accepted);
+            done.expect("an accepted result is committed").await.unwrap();
+        }
+        let want = Some(hypervolume_2d(&[[0.2, 0.6], [0.5, 0.1]], quality::BENCHMARK_REFERENCE));
+        let status = &d.summaries()[0];
+        assert_eq!((status.generation, status.archive_size), (0, 0), "the first generation is still open");
+        assert_eq!(status.hypervolume, want);
+        drop(d);
+        let d = Dispatcher::load(Store::open(&db, false).await.unwrap(), timeout).await.unwrap();
+        assert_eq!(d.summaries()[0].hypervolume, want, "after a restart");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
