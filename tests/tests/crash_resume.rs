@@ -17,7 +17,8 @@ fn check_result(scratch: &Scratch, d: &Daemon) {
     assert!(!want.is_empty());
     assert_eq!(bits(&got), bits(&want), "front differs from the uninterrupted run");
 
-    // `brachyfit status` measures the same front: its archive's hypervolume below (1.1, 1.1).
+    // `brachyfit status` measures the same front (the run is finished, so no generation is
+    // open): its hypervolume below (1.1, 1.1).
     let status = checked(d.cli(&["status"]), "status");
     let row: Vec<&str> = status.lines().nth(1).expect("a run's row").split_whitespace().collect();
     let points: Vec<[f64; 2]> = got.iter().map(|&(a, b)| [a, b]).collect();
