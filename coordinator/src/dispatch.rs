@@ -562,7 +562,7 @@ pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 /// The objectives of a feasible outcome, the only kind the archive takes.
 fn feasible_objectives(outcome: &Outcome) -> Option<Vec<f64>> {
-    (outcome.class() == Class::Feasible).then(|| outcome.objectives().unwrap_or(&[]).to_vec())
+    outcome.objectives().filter(|_| outcome.class() == Class::Feasible).map(<[f64]>::to_vec)
 }
 
 /// The outcome a stored evaluation stands for.
