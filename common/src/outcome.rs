@@ -64,6 +64,36 @@ impl Outcome {
         }
     }
 
+    /// This outcome under a further constraint, where there is one (`None` leaves it as it
+    /// is): beat `start` on every objective. A result
+    /// that already failed keeps its order among failures one tier up (its violation plus
+    /// 1), while a feasible one that does not beat `start` becomes infeasible by its
+    /// shortfall `s` (the objectives' excess over `start`, summed) as `s / (1 + s)`, below 1:
+    /// a setting whose simulation succeeded is nearer to usable than any that failed. One
+    /// that only ties `start` somewhere has not beaten it, with the least violation there is.
+    pub fn improving_on(self, start: Option<&[f64]>) -> Outcome {
+        let Some(start) = start else { return self };
+        match self {
+            Outcome::Evaluated { objectives, violation } if violation > 0.0 => {
+                Outcome::Evaluated { objectives, violation: 1.0 + violation }
+            }
+            Outcome::Evaluated { objectives, violation } if violation == 0.0 => {
+                let beaten = objectives.len() == start.len() && objectives.iter().zip(start).all(|(f, s)| f < s);
+                let shortfall: f64 = objectives.iter().zip(start).map(|(f, s)| (f - s).max(0.0)).sum();
+                let violation = if beaten {
+                    0.0
+                } else if shortfall > 0.0 {
+                    shortfall / (1.0 + shortfall)
+                } else {
+                    f64::MIN_POSITIVE
+                };
+                Outcome::Evaluated { objectives, violation }
+            }
+            // Non-finite numbers: a failure either way.
+            other => other,
+        }
+    }
+
     /// Constrained domination (Deb's rules, with failures last): does `self` beat `other`?
     pub fn dominates(&self, other: &Outcome) -> bool {
         match (self.class(), other.class()) {
@@ -139,6 +169,31 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn improving_on_the_start_grades_results_that_do_not() {
+        let start = [0.3, 0.1];
+        let v = |f: &[f64], v: f64| ev(f, v).improving_on(Some(&start)).violation();
+        assert_eq!(v(&[0.2, 0.05], 0.0), 0.0);
+        // Short by 0.1 on one objective; by 0.1 and 0.2; equal on one.
+        for (f, expected) in [([0.4, 0.05], 0.1 / 1.1), ([0.4, 0.3], 0.3 / 1.3)] {
+            assert!((v(&f, 0.0) - expected).abs() < 1e-15, "{f:?}");
+        }
+        assert_eq!(v(&[0.3, 0.05], 0.0), f64::MIN_POSITIVE);
+        // Failures move a tier up, above every successful simulation, in the same order.
+        assert_eq!(v(&[0.2, 0.05], 0.5), 1.5);
+        assert!(v(&[1.0, 1.0], 0.0) < 1.0 && v(&[0.0, 0.0], 1e-9) > 1.0);
+        assert_eq!(ev(&[f64::NAN, 0.0], 0.0).improving_on(Some(&start)).class(), Class::Failed);
+        let failed = Outcome::Failed { reason: "x".into() };
+        assert_eq!(failed.clone().improving_on(Some(&start)), failed);
+        assert_eq!(ev(&[0.0, 0.5], 0.0).improving_on(None), ev(&[0.0, 0.5], 0.0));
+        // So a result that beats the start dominates every one that does not.
+        let better = ev(&[0.29, 0.09], 0.0).improving_on(Some(&start));
+        for other in [ev(&[0.0, 0.2], 0.0), ev(&[0.0, 0.0], 0.3)] {
+            let other = other.improving_on(Some(&start));
+            assert!(better.dominates(&other) && !other.dominates(&better), "{other:?}");
         }
     }
 

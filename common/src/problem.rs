@@ -41,6 +41,16 @@ pub enum ProblemSpec {
         /// An evaluation stopped by it is a failure, not a result, since where it stops
         /// depends on the machine.
         timeout_seconds: f64,
+        /// The start state's objectives (`1 - Dice` of each organ after the applicator's
+        /// insertion, before any calibration), where the run asks for settings that fit
+        /// both organs better than the start: a calibration that fits an organ worse than
+        /// leaving the scene alone is no ground truth for it. A successful simulation that
+        /// does not beat both is then infeasible by how far it falls short
+        /// (`Outcome::improving_on`), so the front is of settings better on both organs.
+        /// Absent (as in definitions written before it existed, whose digests it keeps),
+        /// every successful simulation is feasible.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        improve_on: Option<Vec<f64>>,
     },
 }
 
@@ -100,7 +110,7 @@ impl ProblemSpec {
                 }
                 Ok(ParamSpace::new(params.clone())?)
             }
-            ProblemSpec::Placement { scene, iterations, timeout_seconds, .. } => {
+            ProblemSpec::Placement { scene, iterations, timeout_seconds, improve_on, .. } => {
                 if !is_digest(scene) {
                     return Err(ProblemError::Placement(format!(
                         "`scene` must be a scene bundle's SHA-256 digest (64 hexadecimal digits), got {scene:?}"
@@ -114,6 +124,14 @@ impl ProblemSpec {
                         "`timeout_seconds` must be positive, got {timeout_seconds}"
                     )));
                 }
+                if let Some(start) = improve_on {
+                    let m = crate::placement::OBJECTIVES.len();
+                    if start.len() != m || !start.iter().all(|f| (0.0..=1.0).contains(f)) {
+                        return Err(ProblemError::Placement(format!(
+                            "`improve_on` must be the start's {m} objectives (1 - Dice, each in [0, 1]), got {start:?}"
+                        )));
+                    }
+                }
                 Ok(crate::placement::space())
             }
         }
@@ -123,6 +141,14 @@ impl ProblemSpec {
     pub fn scene(&self) -> Option<&str> {
         match self {
             ProblemSpec::Placement { scene, .. } => Some(scene),
+            _ => None,
+        }
+    }
+
+    /// The objectives a result must beat to be feasible, where the problem asks for that.
+    pub fn improve_on(&self) -> Option<&[f64]> {
+        match self {
+            ProblemSpec::Placement { improve_on, .. } => improve_on.as_deref(),
             _ => None,
         }
     }
@@ -209,9 +235,26 @@ mod tests {
             placement(&"AB".repeat(32), 600, 60.0),
             placement(&d, 0, 60.0),
             placement(&d, 600, -1.0),
+            placement(&d, 600, 60.0).replace('}', r#","improve_on":[0.3]}"#),
+            placement(&d, 600, 60.0).replace('}', r#","improve_on":[0.3,1.5]}"#),
         ] {
             let e = ProblemSpec::from_json(bad.as_bytes()).unwrap_err();
             assert!(e.to_string().starts_with("placement problem: `"), "{e}");
         }
+    }
+
+    /// A definition without `improve_on` keeps its bytes, so the digest of every run stored
+    /// before the field existed (the kept runs in `docs/runs/`) still names it; with it, it
+    /// is another problem.
+    #[test]
+    fn improve_on_is_optional_and_keeps_older_digests() {
+        let old = r#"{"kind":"placement","scene":"5749aa5d0000000000000000000000000000000000000000000000000000cafe","case":"consistent","iterations":600,"timeout_seconds":600.0}"#;
+        let spec = ProblemSpec::from_json(old.as_bytes()).unwrap();
+        assert_eq!(spec.canonical_bytes(), old.as_bytes());
+        assert_eq!(spec.improve_on(), None);
+        let new = old.replace('}', r#","improve_on":[0.2473,0.0769]}"#);
+        let spec = ProblemSpec::from_json(new.as_bytes()).unwrap();
+        assert_eq!(spec.canonical_bytes(), new.as_bytes());
+        assert_eq!(spec.improve_on(), Some(&[0.2473, 0.0769][..]));
     }
 }

@@ -125,10 +125,23 @@ pub fn scene_path(dir: &Path) -> PathBuf {
 }
 
 /// The placement problem of a scene bundle file, with the file's bytes for the coordinator.
-pub fn placement(scene: &Path, iterations: usize, timeout_seconds: f64) -> Result<Problem> {
+/// `improve` asks for results better than the start on both organs (`ProblemSpec`'s
+/// `improve_on`): the start is scored here as the report scores it, so the report's
+/// pre-optimisation point is the bound the optimiser was held to, to the bit.
+pub fn placement(scene: &Path, iterations: usize, timeout_seconds: f64, improve: bool) -> Result<Problem> {
     let bytes = std::fs::read(scene).map_err(|e| error(scene, e.to_string()))?;
     let (bundle, digest) = Bundle::from_file_bytes(&bytes, None).map_err(|e| error(scene, e))?;
-    let spec = ProblemSpec::Placement { scene: digest, case: bundle.case, iterations, timeout_seconds };
+    let case = bundle.case.clone();
+    let improve_on = if improve {
+        let start: Vec<Vec<V>> = bundle.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
+        let limits = Limits { iterations, wall_clock: std::time::Duration::from_secs_f64(timeout_seconds), threads: 1 };
+        let evaluation = Evaluation::new(bundle, limits).map_err(|e| error(scene, e))?;
+        let (dice, _) = evaluation.score(&start);
+        Some(dice.iter().map(|d| 1.0 - d).collect())
+    } else {
+        None
+    };
+    let spec = ProblemSpec::Placement { scene: digest, case, iterations, timeout_seconds, improve_on };
     spec.space()?;
     Ok(Problem { spec, scene: Some(bytes) })
 }

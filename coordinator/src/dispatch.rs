@@ -82,6 +82,8 @@ struct Run {
     problem: String,
     /// Where the problem's fronts are measured (`quality`), if brachyfit knows.
     reference: Option<[f64; 2]>,
+    /// The start's objectives, where the problem asks for results that beat them.
+    improve_on: Option<Vec<f64>>,
     budget: u64,
     opt: Mamalgam,
     /// The newest generation whose opening state is durable; tasks of a later one are
@@ -94,6 +96,15 @@ struct Run {
     /// The open generation's feasible objectives so far. The archive takes a generation in
     /// only when it closes, up to an hour of a placement run, so status measures these too.
     open_front: Vec<Vec<f64>>,
+}
+
+impl Run {
+    /// A result as the optimiser ranks it: under the problem's constraint to beat the
+    /// start, where it has one. The store keeps what the worker reported; live and replayed
+    /// results pass through here alike, so a restart ranks them as before.
+    fn ranked(&self, outcome: Outcome) -> Outcome {
+        outcome.improving_on(self.improve_on.as_deref())
+    }
 }
 
 pub struct RunSummary {
@@ -137,50 +148,47 @@ impl Dispatcher {
         let epoch = store.next_epoch().await?;
         let mut runs = BTreeMap::new();
         let mut problems = HashMap::new();
-        let mut references = HashMap::new();
+        let mut specs = HashMap::new();
         for row in store.runs().await? {
             if !problems.contains_key(&row.problem) {
                 let def = store.problem(&row.problem).await?.context("a run names a problem the store lacks")?;
                 // A definition this build cannot read still serves its workers; only its
                 // hypervolume goes unmeasured.
-                references.insert(
-                    row.problem.clone(),
-                    ProblemSpec::from_json(&def).ok().and_then(|s| quality::reference(&s)),
-                );
+                specs.insert(row.problem.clone(), ProblemSpec::from_json(&def).ok());
                 problems.insert(row.problem.clone(), def);
             }
-            let mut opt = store.latest_state(row.id).await?;
+            let spec = specs[&row.problem].as_ref();
+            let opt = store.latest_state(row.id).await?;
             let open = opt.generation();
             let recorded = store.evaluations(row.id, Some(open)).await?;
-            let mut seconds = Vec::new();
-            let mut open_front = Vec::new();
+            let mut run = Run {
+                study_id: row.study_id,
+                seed: row.seed,
+                reference: spec.and_then(quality::reference),
+                improve_on: spec.and_then(ProblemSpec::improve_on).map(<[f64]>::to_vec),
+                problem: row.problem,
+                budget: row.budget,
+                committed: Arc::new(AtomicU64::new(opt.generation())),
+                opt,
+                attempts: HashMap::new(),
+                seconds: Vec::new(),
+                open_front: Vec::new(),
+            };
             for e in &recorded {
-                let outcome = outcome_of(e);
+                let outcome = run.ranked(outcome_of(e));
                 let feasible = feasible_objectives(&outcome);
                 // A state is committed with the result that closes its generation, so a
                 // replay never closes one.
-                opt.tell(e.index as usize, outcome).with_context(|| format!("run {}: replaying results", row.id))?;
-                open_front.extend(feasible);
-                seconds.push(e.seconds);
+                run.opt
+                    .tell(e.index as usize, outcome)
+                    .with_context(|| format!("run {}: replaying results", row.id))?;
+                run.open_front.extend(feasible);
+                run.seconds.push(e.seconds);
             }
             if !recorded.is_empty() {
                 info!(run = row.id, generation = open, replayed = recorded.len(), "resumed open generation");
             }
-            runs.insert(
-                row.id,
-                Run {
-                    study_id: row.study_id,
-                    seed: row.seed,
-                    reference: references[&row.problem],
-                    problem: row.problem,
-                    budget: row.budget,
-                    committed: Arc::new(AtomicU64::new(opt.generation())),
-                    opt,
-                    attempts: HashMap::new(),
-                    seconds,
-                    open_front,
-                },
-            );
+            runs.insert(row.id, run);
         }
         let work_available = Arc::new(Notify::new());
         Ok(Self {
@@ -276,6 +284,7 @@ impl Dispatcher {
                     seed,
                     problem: digest.clone(),
                     reference: quality::reference(spec),
+                    improve_on: spec.improve_on().map(<[f64]>::to_vec),
                     budget,
                     committed: Arc::new(AtomicU64::new(opt.generation())),
                     opt,
@@ -455,6 +464,7 @@ impl Dispatcher {
         };
         let run = self.runs.get_mut(&r.run_id).expect("checked above");
         let params = run.opt.ask()[r.index as usize].params.clone();
+        let outcome = run.ranked(outcome);
         let feasible = feasible_objectives(&outcome);
         let closed = match run.opt.tell(r.index as usize, outcome) {
             Ok(closed) => closed,
@@ -583,18 +593,20 @@ mod tests {
 
     /// Status measures the open generation's feasible results before the archive takes
     /// them in, and measures the same after a restart has replayed them from the store.
-    #[tokio::test]
-    async fn status_hypervolume_counts_the_open_generation_across_a_restart() {
-        let dir = std::env::temp_dir().join(format!("brachyfit-dispatch-{}", std::process::id()));
+    /// Submits `results` as the first generation's of a one-run study of `spec` and returns
+    /// status's hypervolume, then again after the dispatcher is reloaded from the file.
+    async fn status_hypervolume(tag: &str, spec: &ProblemSpec, results: &[([f64; 2], f64)]) -> [Option<f64>; 2] {
+        let dir = std::env::temp_dir().join(format!("brachyfit-dispatch-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let db = dir.join("runs.db");
         let timeout = Duration::from_secs(60);
-        let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
-        let mut d = Dispatcher::load(Store::open(&db, true).await.unwrap(), timeout).await.unwrap();
-        d.submit_study("open", &spec, &[1], 1_000).await.unwrap();
-        // The infeasible result would dominate the whole box if it were counted.
-        let results = [([0.2, 0.6], 0.0), ([0.5, 0.1], 0.0), ([0.0, 0.0], 1.0)];
+        let store = Store::open(&db, true).await.unwrap();
+        if let Some(scene) = spec.scene() {
+            store.put_scene(scene, b"a scene bundle's bytes; these tests never read them").await.unwrap();
+        }
+        let mut d = Dispatcher::load(store, timeout).await.unwrap();
+        d.submit_study("open", spec, &[1], 1_000).await.unwrap();
         let tasks = d.lease("w", &[spec.digest()], results.len(), Instant::now());
         assert_eq!(tasks.len(), results.len());
         for (t, (objectives, violation)) in tasks.iter().zip(results) {
@@ -605,7 +617,7 @@ mod tests {
                 generation: t.generation,
                 index: t.index,
                 objectives: objectives.to_vec(),
-                violation,
+                violation: *violation,
                 error: None,
                 seconds: 1.0,
                 problem: t.problem.clone(),
@@ -614,13 +626,40 @@ mod tests {
             assert_eq!(verdict, Verdict::Accepted);
             done.expect("an accepted result is committed").await.unwrap();
         }
-        let want = Some(hypervolume_2d(&[[0.2, 0.6], [0.5, 0.1]], quality::BENCHMARK_REFERENCE));
         let status = &d.summaries()[0];
         assert_eq!((status.generation, status.archive_size), (0, 0), "the first generation is still open");
-        assert_eq!(status.hypervolume, want);
+        let live = status.hypervolume;
         drop(d);
         let d = Dispatcher::load(Store::open(&db, false).await.unwrap(), timeout).await.unwrap();
-        assert_eq!(d.summaries()[0].hypervolume, want, "after a restart");
+        let reloaded = d.summaries()[0].hypervolume;
         let _ = std::fs::remove_dir_all(&dir);
+        [live, reloaded]
+    }
+
+    #[tokio::test]
+    async fn status_hypervolume_counts_the_open_generation_across_a_restart() {
+        let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
+        // The infeasible result would dominate the whole box if it were counted.
+        let results = [([0.2, 0.6], 0.0), ([0.5, 0.1], 0.0), ([0.0, 0.0], 1.0)];
+        let want = Some(hypervolume_2d(&[[0.2, 0.6], [0.5, 0.1]], quality::BENCHMARK_REFERENCE));
+        assert_eq!(status_hypervolume("open", &spec, &results).await, [want; 2]);
+    }
+
+    /// A placement that must beat its start counts only the results that beat it on both
+    /// organs, live and replayed after a restart.
+    #[tokio::test]
+    async fn a_result_no_better_than_the_start_is_not_on_the_front() {
+        let spec = ProblemSpec::Placement {
+            scene: "5e".repeat(32),
+            case: "c".into(),
+            iterations: 600,
+            timeout_seconds: 600.0,
+            improve_on: Some(vec![0.3, 0.1]),
+        };
+        // Beats the start; fits the vagina-uterus perfectly but the bladder worse than the
+        // start; failed.
+        let results = [([0.2, 0.05], 0.0), ([0.0, 0.5], 0.0), ([0.1, 0.01], 1.2)];
+        let want = Some(hypervolume_2d(&[[0.2, 0.05]], quality::DICE_REFERENCE));
+        assert_eq!(status_hypervolume("start", &spec, &results).await, [want; 2]);
     }
 }

@@ -199,6 +199,12 @@ struct ProblemArgs {
     /// A placement's wall-clock limit per evaluation (s); an evaluation past it is a failure.
     #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
     timeout: f64,
+    /// Let a placement's front hold settings that fit an organ worse than the start (the
+    /// applicator inserted, nothing calibrated). By default a result counts as feasible
+    /// only where it beats the start on both organs, and one that does not is graded by how
+    /// far it falls short (docs/protocol.md).
+    #[arg(long)]
+    allow_worse_than_start: bool,
 }
 
 /// A placement's wall-clock limit, as every command takes it.
@@ -255,7 +261,7 @@ impl ProblemArgs {
 
     fn placement(&self, scene: &std::path::Path) -> Result<Problem> {
         self.check()?;
-        cases::placement(scene, self.iterations, self.timeout)
+        cases::placement(scene, self.iterations, self.timeout, !self.allow_worse_than_start)
     }
 }
 
@@ -318,6 +324,9 @@ enum Study {
         iterations: usize,
         #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
         timeout: f64,
+        /// As for `run`: let the fronts hold settings worse than the start on an organ.
+        #[arg(long)]
+        allow_worse_than_start: bool,
         /// Each study is named NAME-CASE.
         #[arg(long, default_value = "experiment")]
         name: String,
@@ -634,7 +643,17 @@ fn run(cli: Cli) -> Result<()> {
             let problem = problem.problem()?;
             runtime()?.block_on(daemon::submit_study(&remote.get(), &name, &problem, &seeds, budget))
         }
-        Command::Study(Study::Experiment { remote, scenes, cases: dirs, runs, budget, iterations, timeout, name }) => {
+        Command::Study(Study::Experiment {
+            remote,
+            scenes,
+            cases: dirs,
+            runs,
+            budget,
+            iterations,
+            timeout,
+            allow_worse_than_start,
+            name,
+        }) => {
             check_timeout(timeout)?;
             if scenes.is_empty() && dirs.is_empty() {
                 anyhow::bail!("an experiment needs at least one --scene or --case");
@@ -643,8 +662,10 @@ fn run(cli: Cli) -> Result<()> {
             for dir in &dirs {
                 paths.push(cases::prepare_beside(dir)?);
             }
-            let problems =
-                paths.iter().map(|p| cases::placement(p, iterations, timeout)).collect::<Result<Vec<_>>>()?;
+            let problems = paths
+                .iter()
+                .map(|p| cases::placement(p, iterations, timeout, !allow_worse_than_start))
+                .collect::<Result<Vec<_>>>()?;
             let seeds: Vec<u64> = (1..=runs).collect();
             let rt = runtime()?;
             for problem in &problems {

@@ -44,6 +44,7 @@ mod tests {
             case: "consistent".into(),
             iterations: 600,
             timeout_seconds: 600.0,
+            improve_on: None,
         };
         assert_eq!(reference(&placement), Some(DICE_REFERENCE));
         let external =

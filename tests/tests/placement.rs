@@ -70,6 +70,7 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
     assert!(page.contains("Hypervolume (the area"), "{page}");
     assert!(page.contains("same bits") && !page.contains("different bits"), "{page}");
     assert!(page.contains("Outcomes: ") && page.contains(" while "), "how the evaluations ended: {page}");
+    assert!(page.contains("The fronts are of the settings better than the start on both organs"), "{page}");
     let table = std::fs::read_to_string(case.join("solutions.csv")).unwrap();
     let mut lines = table.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();

@@ -4,7 +4,7 @@
 //! distance of the aggregated front's solutions.
 
 use super::figure::{FAMILY, colour, error};
-use super::front::{Fronts, Solution};
+use super::front::{Fronts, Pool, Solution};
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
@@ -110,10 +110,10 @@ pub fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, c: &FrontChart) -
     let x = range(shown().map(|d| d[0]).chain([c.start_dice[0]]), 0.0, 1.0);
     let y = range(shown().map(|d| d[1]).chain([c.start_dice[1]]), 0.0, 1.0);
     let (top, bottom) = root.split_vertically(SIZE.1 * 2 / 3);
-    let title = if f.feasible {
-        format!("{}: approximation fronts of {} run(s)", c.case, f.runs.len())
-    } else {
-        format!("{}: no simulation succeeded yet; the least-violating shown", c.case)
+    let title = match f.pool {
+        Pool::Feasible => format!("{}: approximation fronts of {} run(s)", c.case, f.runs.len()),
+        Pool::Succeeded => format!("{}: none better than the start on both organs yet", c.case),
+        Pool::LeastViolation => format!("{}: no simulation succeeded yet; the least-violating shown", c.case),
     };
     let mut chart = ChartBuilder::on(&top)
         .caption(title, (FAMILY, 22))

@@ -52,18 +52,33 @@ pub struct Solution {
     pub dice: [f64; 2],
     /// RMS surface distances (mm), where the evaluator reported finite ones.
     pub rms: [Option<f64>; 2],
+    /// The violation as the worker reported it: 0 where the simulation succeeded.
     pub violation: f64,
+    /// Feasible as the optimiser ranked it: the simulation succeeded and, where its run
+    /// asked for it (`improve_on`), beat the start on both organs.
+    pub feasible: bool,
     pub status: String,
     /// Where the simulation ended (`padding` or `loading`), as the evaluator reported it.
     pub stage: String,
     pub seconds: f64,
 }
 
+/// Which solutions the fronts are of.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pool {
+    /// The feasible ones, as the optimiser ranked them.
+    Feasible,
+    /// No simulation beat the start on both organs where that was asked: those that
+    /// succeeded stand in.
+    Succeeded,
+    /// No simulation succeeded: those of the least violation stand in.
+    LeastViolation,
+}
+
 /// What the report shows of one case, as indices into its solutions.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Fronts {
-    /// False when no evaluation succeeded: the fronts are then of the least violation.
-    pub feasible: bool,
+    pub pool: Pool,
     /// Per run (in run order), its non-dominated solutions, by Dice of the vagina-uterus.
     pub runs: Vec<(i64, Vec<usize>)>,
     /// The non-dominated solutions of all runs together, by Dice of the vagina-uterus.
@@ -74,14 +89,18 @@ pub struct Fronts {
     pub best_average: Option<usize>,
 }
 
-/// The fronts of one case's `solutions`. Only successful simulations count when there is
-/// one; otherwise those of the smallest violation stand in, and `feasible` says so.
+/// The fronts of one case's `solutions`: of the feasible ones when there is one, else of the
+/// successful simulations, else of the smallest violation; `pool` says which.
 pub fn fronts(solutions: &[Solution]) -> Fronts {
-    let feasible = solutions.iter().any(|s| s.violation == 0.0);
     let least = solutions.iter().map(|s| s.violation).fold(f64::INFINITY, f64::min);
-    let pool: Vec<usize> = (0..solutions.len())
-        .filter(|&i| if feasible { solutions[i].violation == 0.0 } else { solutions[i].violation == least })
-        .collect();
+    let (kind, admits): (Pool, &dyn Fn(&Solution) -> bool) = if solutions.iter().any(|s| s.feasible) {
+        (Pool::Feasible, &|s| s.feasible)
+    } else if least == 0.0 {
+        (Pool::Succeeded, &|s| s.violation == 0.0)
+    } else {
+        (Pool::LeastViolation, &|s| s.violation == least)
+    };
+    let pool: Vec<usize> = (0..solutions.len()).filter(|&i| admits(&solutions[i])).collect();
     let front_of = |members: &[usize]| -> Vec<usize> {
         let mut front: Vec<usize> = members
             .iter()
@@ -112,7 +131,7 @@ pub fn fronts(solutions: &[Solution]) -> Fronts {
     selected.sort_by(|&a, &b| solutions[a].dice[0].total_cmp(&solutions[b].dice[0]));
     let mean = |i: usize| 0.5 * (solutions[i].dice[0] + solutions[i].dice[1]);
     let best_average = aggregated.iter().copied().reduce(|a, b| if mean(b) > mean(a) { b } else { a });
-    Fronts { feasible, runs, aggregated, selected, best_average }
+    Fronts { pool: kind, runs, aggregated, selected, best_average }
 }
 
 #[cfg(test)]
@@ -127,6 +146,7 @@ mod tests {
             dice,
             rms: [None, None],
             violation,
+            feasible: violation == 0.0,
             status: "converged".into(),
             stage: "loading".into(),
             seconds: 1.0,
@@ -146,7 +166,7 @@ mod tests {
         // Run 2 adds one point that beats run 1's around the middle.
         s.push(solution(2, 0, [0.75, 0.8], 0.0));
         let f = fronts(&s);
-        assert!(f.feasible);
+        assert_eq!(f.pool, Pool::Feasible);
         assert_eq!(f.runs.len(), 2);
         assert_eq!(f.runs[0].1, (0..8).collect::<Vec<_>>());
         assert_eq!(f.runs[1].1, vec![10]);
@@ -167,9 +187,30 @@ mod tests {
     fn without_a_success_the_least_violation_stands_in() {
         let s = vec![solution(1, 0, [0.8, 0.7], 1.4), solution(1, 1, [0.7, 0.9], 1.2), solution(1, 2, [0.9, 0.9], 2.5)];
         let f = fronts(&s);
-        assert!(!f.feasible);
+        assert_eq!(f.pool, Pool::LeastViolation);
         assert_eq!(f.aggregated, vec![1]);
         assert_eq!(f.selected, vec![1]);
+    }
+
+    /// Where a run must beat the start, only those that do are on the front; where none
+    /// does yet, the successful simulations stand in rather than a single least-short one.
+    #[test]
+    fn a_front_that_must_beat_the_start_is_of_those_that_do() {
+        let mut s = vec![
+            solution(1, 0, [0.95, 0.6], 0.0),
+            solution(1, 1, [0.7, 0.95], 0.0),
+            solution(1, 2, [0.8, 0.9], 0.0),
+            solution(1, 3, [0.99, 0.99], 1.5),
+        ];
+        let start = [0.75, 0.85];
+        for x in &mut s {
+            x.feasible = x.violation == 0.0 && x.dice[0] > start[0] && x.dice[1] > start[1];
+        }
+        let f = fronts(&s);
+        assert_eq!((f.pool, f.aggregated.clone(), f.best_average), (Pool::Feasible, vec![2], Some(2)));
+        s[2].feasible = false;
+        let f = fronts(&s);
+        assert_eq!((f.pool, f.aggregated), (Pool::Succeeded, vec![1, 2, 0]));
     }
 
     #[test]

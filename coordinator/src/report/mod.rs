@@ -21,6 +21,7 @@ use anyhow::{Context, Result, bail};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_case::evaluation::{Evaluation, Limits, Scored, masks};
 use brachyfit_case::simulate::Params;
+use brachyfit_common::outcome::{Class, Outcome};
 use brachyfit_common::problem::ProblemSpec;
 use figure::{colour, render};
 use front::{Fronts, Id, Solution};
@@ -44,6 +45,8 @@ pub struct Run {
     pub budget: u64,
     pub iterations: usize,
     pub timeout_seconds: f64,
+    /// The start's objectives, where the run had to beat them.
+    pub improve_on: Option<Vec<f64>>,
 }
 
 /// One case's runs, as read from the store.
@@ -116,7 +119,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
         let definition =
             store.problem(&row.problem).await?.with_context(|| format!("run {}'s problem is missing", row.id))?;
         let spec = ProblemSpec::from_json(&definition).with_context(|| format!("run {}'s problem", row.id))?;
-        let ProblemSpec::Placement { scene, case, iterations, timeout_seconds } = spec else { continue };
+        let ProblemSpec::Placement { scene, case, iterations, timeout_seconds, improve_on } = spec else { continue };
         if !cases.contains_key(&scene) {
             let bundle =
                 store.scene(&scene).await?.with_context(|| format!("run {}'s scene {scene} is not stored", row.id))?;
@@ -132,7 +135,13 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
             cases.insert(scene.clone(), c);
         }
         let c = cases.get_mut(&scene).expect("inserted above");
-        c.runs.push(Run { id: row.id, budget: row.budget, iterations, timeout_seconds });
+        c.runs.push(Run {
+            id: row.id,
+            budget: row.budget,
+            iterations,
+            timeout_seconds,
+            improve_on: improve_on.clone(),
+        });
         for e in store.evaluations(row.id, None).await? {
             c.seconds.push(e.seconds);
             let (Some(objectives), Some(violation)) = (&e.objectives, e.violation) else {
@@ -152,6 +161,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
                 dice: [1.0 - f1, 1.0 - f2],
                 rms: [rms(0), rms(1)],
                 violation,
+                feasible: feasible(&objectives[..], violation, improve_on.as_deref()),
                 status: details["status"].as_str().unwrap_or("unknown").to_string(),
                 stage: details["stage"].as_str().unwrap_or("unknown").to_string(),
                 seconds: e.seconds,
@@ -168,6 +178,13 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
         );
     }
     Ok(cases.into_values().collect())
+}
+
+/// Whether the optimiser ranked a stored result feasible: by the one rule it uses
+/// (`Outcome::improving_on`), so the report's fronts are the ones the runs searched for.
+fn feasible(objectives: &[f64], violation: f64, improve_on: Option<&[f64]>) -> bool {
+    let outcome = Outcome::Evaluated { objectives: objectives.to_vec(), violation };
+    outcome.improving_on(improve_on).class() == Class::Feasible
 }
 
 /// A folder name for each case: its name, made unique by its scene's digest if two differ.

@@ -3,7 +3,7 @@
 //! pictures and the tables together, readable without any tool but a browser.
 
 use super::figure::colour;
-use super::front::{Fronts, Id, Solution};
+use super::front::{Fronts, Id, Pool, Solution};
 use super::{Case, Resimulated, Written};
 use crate::dispatch::percentile;
 use anyhow::{Context, Result};
@@ -126,10 +126,23 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             r1 = w.start_rms[1],
         );
         let _ = writeln!(h, "<p>Outcomes: {}.</p>", escape(&outcomes(&c.solutions)));
-        if !f.feasible {
-            h.push_str(
-                "<p><b>No simulation succeeded yet:</b> the fronts below are of the least-violating evaluations.</p>",
+        if c.runs.iter().all(|r| r.improve_on.is_some()) {
+            let better = c.solutions.iter().filter(|s| s.feasible).count();
+            let _ = write!(
+                h,
+                "<p>The fronts are of the settings better than the start on both organs: {better} of the \
+                 {ok} that succeeded.</p>"
             );
+        }
+        match f.pool {
+            Pool::Feasible => {}
+            Pool::Succeeded => h.push_str(
+                "<p><b>No simulation beat the start on both organs yet:</b> the fronts below are of those that \
+                 succeeded.</p>",
+            ),
+            Pool::LeastViolation => h.push_str(
+                "<p><b>No simulation succeeded yet:</b> the fronts below are of the least-violating evaluations.</p>",
+            ),
         }
         let folder = &w.folder;
         let progress = escape(&progress_line(w));
@@ -268,6 +281,7 @@ mod tests {
             dice: [0.5, 0.5],
             rms: [None, None],
             violation: 0.0,
+            feasible: true,
             status: status.into(),
             stage: stage.into(),
             seconds,

@@ -24,7 +24,8 @@ pub const SIZE: (u32, u32) = (900, 700);
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunProgress {
     pub run: i64,
-    /// After the first, second, ... evaluation: the hypervolume of the successful ones so far.
+    /// After the first, second, ... evaluation: the hypervolume of the feasible ones so far
+    /// (those the optimiser's archive may hold: as status measures it).
     pub hypervolume: Vec<f64>,
     /// Per generation: its number, the evaluations up to its end, and the share of its
     /// evaluations that succeeded (violation 0).
@@ -66,10 +67,10 @@ pub fn progress(solutions: &[Solution]) -> Vec<RunProgress> {
         generation.1 += 1;
         if s.violation == 0.0 {
             generation.2 += 1;
-            if !front.iter().any(|q| *q == p || dominates(q, &p)) {
-                front.retain(|q| !dominates(&p, q));
-                front.push(p);
-            }
+        }
+        if s.feasible && !front.iter().any(|q| *q == p || dominates(q, &p)) {
+            front.retain(|q| !dominates(&p, q));
+            front.push(p);
         }
         r.hypervolume.push(hypervolume_2d(&front, REFERENCE));
     }
@@ -189,6 +190,7 @@ mod tests {
             dice,
             rms: [None, None],
             violation,
+            feasible: violation == 0.0,
             status: String::new(),
             stage: String::new(),
             seconds: 1.0,
