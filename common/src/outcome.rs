@@ -65,12 +65,12 @@ impl Outcome {
     }
 
     /// This outcome under a further constraint, where there is one (`None` leaves it as it
-    /// is): beat `start` on every objective. A result
-    /// that already failed keeps its order among failures one tier up (its violation plus
-    /// 1), while a feasible one that does not beat `start` becomes infeasible by its
-    /// shortfall `s` (the objectives' excess over `start`, summed) as `s / (1 + s)`, below 1:
-    /// a setting whose simulation succeeded is nearer to usable than any that failed. One
-    /// that only ties `start` somewhere has not beaten it, with the least violation there is.
+    /// is): beat `start` on every objective. A result that already failed keeps its order
+    /// among failures one tier up (its violation plus 1), while a feasible one that does not
+    /// beat `start` becomes infeasible by its shortfall `s` (the objectives' excess over
+    /// `start`, summed) as `s / (1 + s)`, below 1: a setting whose simulation succeeded is
+    /// nearer to usable than any that failed. One that only ties `start` somewhere has not
+    /// beaten it, and gets the least violation there is.
     pub fn improving_on(self, start: Option<&[f64]>) -> Outcome {
         let Some(start) = start else { return self };
         match self {

@@ -591,8 +591,6 @@ mod tests {
     use brachyfit_common::benchmark::Kind;
     use brachyfit_common::hypervolume::hypervolume_2d;
 
-    /// Status measures the open generation's feasible results before the archive takes
-    /// them in, and measures the same after a restart has replayed them from the store.
     /// Submits `results` as the first generation's of a one-run study of `spec` and returns
     /// status's hypervolume, then again after the dispatcher is reloaded from the file.
     async fn status_hypervolume(tag: &str, spec: &ProblemSpec, results: &[([f64; 2], f64)]) -> [Option<f64>; 2] {
@@ -636,6 +634,8 @@ mod tests {
         [live, reloaded]
     }
 
+    /// Status measures the open generation's feasible results before the archive takes
+    /// them in, and measures the same after a restart has replayed them from the store.
     #[tokio::test]
     async fn status_hypervolume_counts_the_open_generation_across_a_restart() {
         let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
