@@ -133,10 +133,8 @@ pub fn placement(scene: &Path, iterations: usize, timeout_seconds: f64, improve:
     let (bundle, digest) = Bundle::from_file_bytes(&bytes, None).map_err(|e| error(scene, e))?;
     let case = bundle.case.clone();
     let improve_on = if improve {
-        let start: Vec<Vec<V>> = bundle.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
         let limits = Limits { iterations, wall_clock: std::time::Duration::from_secs_f64(timeout_seconds), threads: 1 };
-        let evaluation = Evaluation::new(bundle, limits).map_err(|e| error(scene, e))?;
-        let (dice, _) = evaluation.score(&start);
+        let (dice, _) = start_score(&Evaluation::new(bundle, limits).map_err(|e| error(scene, e))?);
         Some(dice.iter().map(|d| 1.0 - d).collect())
     } else {
         None
@@ -144,6 +142,14 @@ pub fn placement(scene: &Path, iterations: usize, timeout_seconds: f64, improve:
     let spec = ProblemSpec::Placement { scene: digest, case, iterations, timeout_seconds, improve_on };
     spec.space()?;
     Ok(Problem { spec, scene: Some(bytes) })
+}
+
+/// Dice and RMS distance of both organs in the scene's start state (the applicator inserted,
+/// nothing calibrated): the pre-optimisation point the report shows and, to the bit, the
+/// start a placement's results must beat.
+pub fn start_score(evaluation: &Evaluation) -> ([f64; 2], [f64; 2]) {
+    let bodies = &evaluation.bundle.scene.bodies;
+    evaluation.score(&bodies.iter().map(|b| b.start_positions().to_vec()).collect::<Vec<Vec<V>>>())
 }
 
 /// The phantom `brachyfit run` optimises when told nothing.

@@ -93,12 +93,17 @@ pub struct Fronts {
 /// successful simulations, else of the smallest violation; `pool` says which.
 pub fn fronts(solutions: &[Solution]) -> Fronts {
     let least = solutions.iter().map(|s| s.violation).fold(f64::INFINITY, f64::min);
-    let (kind, admits): (Pool, &dyn Fn(&Solution) -> bool) = if solutions.iter().any(|s| s.feasible) {
-        (Pool::Feasible, &|s| s.feasible)
+    let kind = if solutions.iter().any(|s| s.feasible) {
+        Pool::Feasible
     } else if least == 0.0 {
-        (Pool::Succeeded, &|s| s.violation == 0.0)
+        Pool::Succeeded
     } else {
-        (Pool::LeastViolation, &|s| s.violation == least)
+        Pool::LeastViolation
+    };
+    let admits = |s: &Solution| match kind {
+        Pool::Feasible => s.feasible,
+        Pool::Succeeded => s.violation == 0.0,
+        Pool::LeastViolation => s.violation == least,
     };
     let pool: Vec<usize> = (0..solutions.len()).filter(|&i| admits(&solutions[i])).collect();
     let front_of = |members: &[usize]| -> Vec<usize> {

@@ -25,7 +25,6 @@ use brachyfit_common::outcome::{Class, Outcome};
 use brachyfit_common::problem::ProblemSpec;
 use figure::{colour, render};
 use front::{Fronts, Id, Solution};
-use nalgebra::Vector3;
 use plotters::prelude::IntoDrawingArea;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -249,8 +248,7 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
         &evaluations.iter().find(|(b, _)| *b == bound(run)).expect("an evaluation per bound").1
     };
     let b = &bundle;
-    let start: Vec<Vec<Vector3<f64>>> = b.scene.bodies.iter().map(|b| b.start_positions().to_vec()).collect();
-    let (start_dice, start_rms) = evaluations[0].1.score(&start);
+    let (start_dice, start_rms) = crate::cases::start_score(&evaluations[0].1);
     let fronts = front::fronts(&case.solutions);
     let mut wanted: Vec<usize> = fronts.selected.clone();
     let chosen_here = chosen.and_then(|id| case.solutions.iter().position(|s| s.id == id));
