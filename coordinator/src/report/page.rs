@@ -126,13 +126,8 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             r1 = w.start_rms[1],
         );
         let _ = writeln!(h, "<p>Outcomes: {}.</p>", escape(&outcomes(&c.solutions)));
-        if c.runs.iter().all(|r| r.improve_on.is_some()) {
-            let better = c.solutions.iter().filter(|s| s.feasible).count();
-            let _ = write!(
-                h,
-                "<p>The fronts are of the settings better than the start on both organs: {better} of the \
-                 {ok} that succeeded.</p>"
-            );
+        if let Some(rule) = held_to_the_start(c) {
+            let _ = write!(h, "<p>{}</p>", escape(&rule));
         }
         match f.pool {
             Pool::Feasible => {}
@@ -231,6 +226,29 @@ fn progress_line(w: &Written) -> String {
 
 /// How the evaluations ended, by status and stage, with their mean seconds: where a
 /// study's time goes.
+/// What the case's runs were held to, where any had to beat the start on both organs: the
+/// page says so, since a front under that rule means something other than the study's.
+fn held_to_the_start(c: &Case) -> Option<String> {
+    let held: Vec<i64> = c.runs.iter().filter(|r| r.improve_on.is_some()).map(|r| r.id).collect();
+    let succeeded = |s: &&Solution| s.violation == 0.0 && held.contains(&s.id.run);
+    let ok = c.solutions.iter().filter(succeeded).count();
+    let better = c.solutions.iter().filter(succeeded).filter(|s| s.feasible).count();
+    if held.is_empty() {
+        None
+    } else if held.len() == c.runs.len() {
+        Some(format!(
+            "The fronts are of the settings better than the start on both organs: {better} of the {ok} that succeeded."
+        ))
+    } else {
+        Some(format!(
+            "{} of the {} runs were held to settings better than the start on both organs: the fronts take {better} of \
+             those runs' {ok} successes (the ones that beat it) and every success of the other runs.",
+            held.len(),
+            c.runs.len()
+        ))
+    }
+}
+
 fn outcomes(solutions: &[Solution]) -> String {
     let mut groups: Vec<(String, usize, f64)> = Vec::new();
     for s in solutions {
@@ -244,7 +262,16 @@ fn outcomes(solutions: &[Solution]) -> String {
         }
     }
     groups.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-    let parts: Vec<String> = groups.iter().map(|(k, n, t)| format!("{k} {n} (mean {:.1} s)", t / *n as f64)).collect();
+    // The share of the time says where a week goes: failures at the iteration budget can
+    // take half of it while being a quarter of the count, and the budget is the user's to set.
+    let total: f64 = groups.iter().map(|g| g.2).sum();
+    let parts: Vec<String> = groups
+        .iter()
+        .map(|(k, n, t)| {
+            let share = if total > 0.0 { 100.0 * t / total } else { 0.0 };
+            format!("{k} {n} (mean {:.1} s, {share:.0}% of the time)", t / *n as f64)
+        })
+        .collect();
     if parts.is_empty() { "none yet".into() } else { parts.join("; ") }
 }
 
@@ -294,8 +321,52 @@ mod tests {
         ];
         assert_eq!(
             outcomes(&all),
-            "not-converged while padding 2 (mean 5.0 s); converged 1 (mean 10.0 s); not-converged while loading 1 (mean 90.0 s)"
+            "not-converged while padding 2 (mean 5.0 s, 9% of the time); converged 1 (mean 10.0 s, 9% of the time); \
+             not-converged while loading 1 (mean 90.0 s, 82% of the time)"
         );
         assert_eq!(outcomes(&[]), "none yet");
+    }
+
+    #[test]
+    fn the_page_says_which_runs_had_to_beat_the_start() {
+        let s = |run: i64, violation: f64, feasible: bool| Solution {
+            id: Id { run, generation: 0, index: 0 },
+            params: vec![],
+            objectives: [0.5, 0.5],
+            dice: [0.5, 0.5],
+            rms: [None, None],
+            violation,
+            feasible,
+            status: "converged".into(),
+            stage: "loading".into(),
+            seconds: 1.0,
+        };
+        let run = |id: i64, held: bool| super::super::Run {
+            id,
+            budget: 10,
+            iterations: 600,
+            timeout_seconds: 600.0,
+            improve_on: held.then(|| vec![0.3, 0.1]),
+        };
+        let case = |runs| Case {
+            name: "p".into(),
+            scene: "s".into(),
+            bundle: vec![],
+            runs,
+            // Run 1's: one success better than the start, one not, one failure; run 2's: one success.
+            solutions: vec![s(1, 0.0, true), s(1, 0.0, false), s(1, 2.0, false), s(2, 0.0, true)],
+            failed: 0,
+            seconds: vec![],
+        };
+        assert_eq!(held_to_the_start(&case(vec![run(1, false), run(2, false)])), None);
+        assert_eq!(
+            held_to_the_start(&case(vec![run(1, true), run(2, true)])).unwrap(),
+            "The fronts are of the settings better than the start on both organs: 2 of the 3 that succeeded."
+        );
+        let mixed = held_to_the_start(&case(vec![run(1, true), run(2, false)])).unwrap();
+        assert!(
+            mixed.starts_with("1 of the 2 runs were held") && mixed.contains("take 1 of those runs' 2 successes"),
+            "{mixed}"
+        );
     }
 }
