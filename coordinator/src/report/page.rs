@@ -299,20 +299,25 @@ fn significant(x: f64) -> String {
 mod tests {
     use super::*;
 
-    #[test]
-    fn outcomes_group_by_status_and_stage_most_common_first() {
-        let s = |status: &str, stage: &str, seconds: f64| Solution {
-            id: Id { run: 1, generation: 0, index: 0 },
+    /// A result of `run` with only what the page's summaries read.
+    fn solution(run: i64, status: &str, stage: &str, seconds: f64, violation: f64, feasible: bool) -> Solution {
+        Solution {
+            id: Id { run, generation: 0, index: 0 },
             params: vec![],
             objectives: [0.5, 0.5],
             dice: [0.5, 0.5],
             rms: [None, None],
-            violation: 0.0,
-            feasible: true,
+            violation,
+            feasible,
             status: status.into(),
             stage: stage.into(),
             seconds,
-        };
+        }
+    }
+
+    #[test]
+    fn outcomes_group_by_status_and_stage_most_common_first() {
+        let s = |status, stage, seconds| solution(1, status, stage, seconds, 0.0, true);
         let all = [
             s("converged", "loading", 10.0),
             s("not-converged", "padding", 4.0),
@@ -329,18 +334,7 @@ mod tests {
 
     #[test]
     fn the_page_says_which_runs_had_to_beat_the_start() {
-        let s = |run: i64, violation: f64, feasible: bool| Solution {
-            id: Id { run, generation: 0, index: 0 },
-            params: vec![],
-            objectives: [0.5, 0.5],
-            dice: [0.5, 0.5],
-            rms: [None, None],
-            violation,
-            feasible,
-            status: "converged".into(),
-            stage: "loading".into(),
-            seconds: 1.0,
-        };
+        let s = |run, violation, feasible| solution(run, "converged", "loading", 1.0, violation, feasible);
         let run = |id: i64, held: bool| super::super::Run {
             id,
             budget: 10,
