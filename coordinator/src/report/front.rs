@@ -63,6 +63,26 @@ pub struct Solution {
     pub seconds: f64,
 }
 
+#[cfg(test)]
+impl Solution {
+    /// A converged result for the report's tests, feasible where its violation is 0 (no
+    /// start to beat), with the fields nothing there reads left empty.
+    pub(crate) fn example(id: Id, dice: [f64; 2], violation: f64) -> Solution {
+        Solution {
+            id,
+            params: vec![],
+            objectives: [1.0 - dice[0], 1.0 - dice[1]],
+            dice,
+            rms: [None, None],
+            violation,
+            feasible: violation == 0.0,
+            status: "converged".into(),
+            stage: "loading".into(),
+            seconds: 1.0,
+        }
+    }
+}
+
 /// Which solutions the fronts are of.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Pool {
@@ -144,18 +164,7 @@ mod tests {
     use super::*;
 
     fn solution(run: i64, index: u32, dice: [f64; 2], violation: f64) -> Solution {
-        Solution {
-            id: Id { run, generation: 0, index },
-            params: vec![],
-            objectives: [1.0 - dice[0], 1.0 - dice[1]],
-            dice,
-            rms: [None, None],
-            violation,
-            feasible: violation == 0.0,
-            status: "converged".into(),
-            stage: "loading".into(),
-            seconds: 1.0,
-        }
+        Solution::example(Id { run, generation: 0, index }, dice, violation)
     }
 
     #[test]

@@ -299,19 +299,15 @@ fn significant(x: f64) -> String {
 mod tests {
     use super::*;
 
-    /// A result of `run` with only what the page's summaries read.
+    /// A result of `run` with what the page's summaries read.
     fn solution(run: i64, status: &str, stage: &str, seconds: f64, violation: f64, feasible: bool) -> Solution {
+        let id = Id { run, generation: 0, index: 0 };
         Solution {
-            id: Id { run, generation: 0, index: 0 },
-            params: vec![],
-            objectives: [0.5, 0.5],
-            dice: [0.5, 0.5],
-            rms: [None, None],
-            violation,
             feasible,
             status: status.into(),
             stage: stage.into(),
             seconds,
+            ..Solution::example(id, [0.5, 0.5], violation)
         }
     }
 

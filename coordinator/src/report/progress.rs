@@ -183,18 +183,7 @@ mod tests {
     use crate::report::front::Id;
 
     fn solution(run: i64, generation: u64, index: u32, dice: [f64; 2], violation: f64) -> Solution {
-        Solution {
-            id: Id { run, generation, index },
-            params: vec![],
-            objectives: [1.0 - dice[0], 1.0 - dice[1]],
-            dice,
-            rms: [None, None],
-            violation,
-            feasible: violation == 0.0,
-            status: String::new(),
-            stage: String::new(),
-            seconds: 1.0,
-        }
+        Solution::example(Id { run, generation, index }, dice, violation)
     }
 
     #[test]
