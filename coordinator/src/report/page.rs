@@ -224,8 +224,6 @@ fn progress_line(w: &Written) -> String {
     )
 }
 
-/// How the evaluations ended, by status and stage, with their mean seconds: where a
-/// study's time goes.
 /// What the case's runs were held to, where any had to beat the start on both organs: the
 /// page says so, since a front under that rule means something other than the study's.
 fn held_to_the_start(c: &Case) -> Option<String> {
@@ -249,6 +247,8 @@ fn held_to_the_start(c: &Case) -> Option<String> {
     }
 }
 
+/// How the evaluations ended, by status and stage, with their mean seconds and share of
+/// the time: where a study's time goes.
 fn outcomes(solutions: &[Solution]) -> String {
     let mut groups: Vec<(String, usize, f64)> = Vec::new();
     for s in solutions {
