@@ -262,8 +262,9 @@ fn outcomes(solutions: &[Solution]) -> String {
         }
     }
     groups.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
-    // The share of the time says where a week goes: failures at the iteration budget can
-    // take half of it while being a quarter of the count, and the budget is the user's to set.
+    // The share of the time says where a week goes, which the count hides: on
+    // patient1-utrecht's first 468 evaluations the loadings stopped at the iteration budget
+    // were a tenth of them and 43% of the time, and that budget is the user's to set.
     let total: f64 = groups.iter().map(|g| g.2).sum();
     let parts: Vec<String> = groups
         .iter()
