@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-use sqlx::{Row, SqlitePool};
+use sqlx::{Connection, Row, SqliteConnection, SqlitePool};
 
 use crate::optimizer::Mamalgam;
 
@@ -57,13 +57,46 @@ pub struct RunRow {
     pub finished: bool,
 }
 
+/// Opening a store migrates it, and migrating writes. A file that is some other SQLite
+/// database (a `--db` typed wrong) is refused before anything is written to it; so is an
+/// empty one, unless the store is to be created there (a reader, such as the report, would
+/// otherwise turn it into an empty store and then say it holds no runs).
+async fn refuse_other_databases(path: &Path, url: &str, create: bool) -> Result<()> {
+    let options = SqliteConnectOptions::from_str(url)
+        .with_context(|| format!("database path {}", path.display()))?
+        .read_only(true);
+    let mut connection = SqliteConnection::connect_with(&options)
+        .await
+        .with_context(|| format!("opening database {}", path.display()))?;
+    let tables: Vec<String> = sqlx::query_scalar(
+        "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' ORDER BY name",
+    )
+    .fetch_all(&mut connection)
+    .await
+    .with_context(|| format!("opening database {}", path.display()))?;
+    connection.close().await.ok();
+    if tables.is_empty() && !create {
+        anyhow::bail!("database {} is empty: it is not a brachyfit store", path.display());
+    }
+    if !tables.is_empty() && !tables.iter().any(|t| t == "_sqlx_migrations") {
+        anyhow::bail!(
+            "database {} is not a brachyfit store (it holds other tables: {}); choose another file",
+            path.display(),
+            tables.join(", ")
+        );
+    }
+    Ok(())
+}
+
 impl Store {
     /// Opens (creating if needed) and migrates the database.
     pub async fn open(path: &Path, create: bool) -> Result<Self> {
-        if !create && !path.exists() {
+        let url = format!("sqlite://{}", path.display());
+        if path.exists() {
+            refuse_other_databases(path, &url, create).await?;
+        } else if !create {
             anyhow::bail!("database {} does not exist", path.display());
         }
-        let url = format!("sqlite://{}", path.display());
         let options = SqliteConnectOptions::from_str(&url)
             .with_context(|| format!("database path {}", path.display()))?
             .create_if_missing(create)
@@ -299,4 +332,49 @@ async fn insert_state(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, run: i64, st
         .execute(&mut **tx)
         .await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(tag: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("brachyfit-store-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[tokio::test]
+    async fn another_database_is_refused_and_left_as_it_was() {
+        let dir = scratch("other");
+        let db = dir.join("other.db");
+        let options =
+            SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display())).unwrap().create_if_missing(true);
+        let mut connection = SqliteConnection::connect_with(&options).await.unwrap();
+        sqlx::query("CREATE TABLE patients (id INTEGER PRIMARY KEY)").execute(&mut connection).await.unwrap();
+        connection.close().await.unwrap();
+        let before = std::fs::read(&db).unwrap();
+        for create in [true, false] {
+            let error = format!("{:#}", Store::open(&db, create).await.err().expect("refused"));
+            assert!(error.contains("is not a brachyfit store (it holds other tables: patients)"), "{error}");
+        }
+        assert_eq!(std::fs::read(&db).unwrap(), before, "not a byte written");
+        assert!(!dir.join("other.db-wal").exists());
+    }
+
+    #[tokio::test]
+    async fn an_empty_file_becomes_a_store_only_where_one_is_to_be_created() {
+        let dir = scratch("empty");
+        let db = dir.join("empty.db");
+        std::fs::write(&db, b"").unwrap();
+        let error = format!("{:#}", Store::open(&db, false).await.err().expect("refused"));
+        assert!(error.contains("is empty: it is not a brachyfit store"), "{error}");
+        assert_eq!(std::fs::metadata(&db).unwrap().len(), 0);
+        assert!(!dir.join("empty.db-wal").exists());
+        let store = Store::open(&db, true).await.unwrap();
+        assert!(store.runs().await.unwrap().is_empty());
+        drop(store);
+        Store::open(&db, false).await.expect("a store now");
+    }
 }

@@ -44,6 +44,13 @@ fn bad_values_create_no_database() {
     fails_with(&["bench", "accuracy", "--out", out, "--case", "patient9"], "no built-in phantom `patient9`");
     fails_with(&["report", "--db", db, "--out", out], "does not exist");
     fails_with(&["report", "--db", db, "--out", out, "--solution", "1-2"], "RUN-GENERATION-INDEX");
+    // A reader given an empty file says so, and leaves it empty rather than making a store of it.
+    let empty = scratch.path("empty.db");
+    std::fs::write(&empty, b"").unwrap();
+    let empty_str = empty.to_str().unwrap();
+    fails_with(&["report", "--db", empty_str, "--out", out], "is empty: it is not a brachyfit store");
+    fails_with(&["export", "--db", empty_str, "--run", "1", "--what", "front", "--out", "x.csv"], "is empty");
+    assert_eq!(std::fs::metadata(&empty).unwrap().len(), 0);
     assert!(!std::path::Path::new(out).exists(), "no output folder was created");
     assert!(!std::path::Path::new(db).exists(), "no database was created");
     assert!(!std::path::Path::new("x.csv").exists());
