@@ -699,6 +699,13 @@ fn run(cli: Cli) -> Result<()> {
             logging("warn");
             check_timeout(timeout)?;
             let settings = params.iter().map(|s| setting(s)).collect::<Result<Vec<_>>>()?;
+            // A name given twice is a typo in a long line, not an override: which value was
+            // meant cannot be told.
+            for (i, (name, _)) in settings.iter().enumerate() {
+                if settings[..i].iter().any(|(earlier, _)| earlier == name) {
+                    anyhow::bail!("--params: `{name}` is given twice");
+                }
+            }
             let limits = brachyfit_case::evaluation::Limits {
                 iterations,
                 wall_clock: Duration::from_secs_f64(timeout),

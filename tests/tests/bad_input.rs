@@ -36,6 +36,10 @@ fn bad_values_create_no_database() {
     fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x"], "NAME=VALUE");
     fails_with(&["simulate", "--scene", missing, "--out", out, "--params", "force_x=inf"], "finite number");
     fails_with(
+        &["simulate", "--scene", missing, "--out", out, "--params", "force_x=1,force_x=2"],
+        "`force_x` is given twice",
+    );
+    fails_with(
         &["prepare", "--case", missing, "--out", out, "--resolution", "9"],
         "--resolution: resolution 9 is outside",
     );
