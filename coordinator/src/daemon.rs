@@ -263,7 +263,28 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
                 eprintln!("resuming run {id} from {}", opts.db.display());
                 id
             }
-            None => d.submit_study("run", spec, &[opts.seed], opts.budget).await?.1[0],
+            None => {
+                // A resume typed with another seed or budget starts a new run from nothing;
+                // say so while it is cheap to stop, naming what the store already holds.
+                let unfinished: Vec<String> = d
+                    .store()
+                    .runs()
+                    .await?
+                    .into_iter()
+                    .filter(|r| r.problem == digest && !r.finished)
+                    .map(|r| format!("run {} (--seed {} --budget {})", r.id, r.seed, r.budget))
+                    .collect();
+                let id = d.submit_study("run", spec, &[opts.seed], opts.budget).await?.1[0];
+                if !unfinished.is_empty() {
+                    eprintln!(
+                        "starting run {id} in {}, which also holds unfinished runs of this problem: {}; \
+                         to resume one instead, stop this and give its --seed and --budget",
+                        opts.db.display(),
+                        unfinished.join(", ")
+                    );
+                }
+                id
+            }
         }
     };
     let addr = listener.local_addr()?;

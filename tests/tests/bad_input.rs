@@ -110,4 +110,18 @@ fn bad_requests_leave_the_database_as_it_was() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no applicator-placement runs"));
     assert!(!report.exists());
+
+    // A resume typed with another seed starts a new run, and says which runs it could have
+    // resumed instead.
+    let mut d = d;
+    d.kill();
+    let args = ["run", "--problem", "zdt2", "--dims", "4", "--budget", "100", "--seed", "4", "--workers", "1"];
+    let out = run("brachyfit", &[&args[..], &["--db", d.db.to_str().unwrap()]].concat());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("starting run 2 in")
+            && stderr.contains("unfinished runs of this problem: run 1 (--seed 3 --budget 100)"),
+        "{stderr}"
+    );
 }
