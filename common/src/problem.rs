@@ -54,9 +54,15 @@ pub enum ProblemSpec {
     },
 }
 
-/// The default iteration bound of a placement's evaluation: at the study's size a converged
-/// solve takes 30-230 iterations over 20 load directions; the padding's sweep adds its own.
-pub const PLACEMENT_ITERATIONS: usize = 600;
+/// The default iteration bound of a placement's evaluation (the padding's sweep and the
+/// equilibrium together). The solves that need more are the far-fetched settings of a run's
+/// first generations, and they took most of its time. In the two kept runs (`docs/runs`), no
+/// setting on either front took more than 152 iterations; in `consistent`, none of the 1,290
+/// with Dice above 0.9 on both organs more than 200; in `patient1-utrecht`, none of the 473
+/// that fitted both organs better than the start more than 266. Cutting both at 300 instead
+/// of 600 would have spared about 40% of their first two generations' time (an estimate
+/// from the stores: `docs/speed.md`, session 29).
+pub const PLACEMENT_ITERATIONS: usize = 300;
 /// The default safety net: ten times what the iteration bound takes on a 2-core machine.
 pub const PLACEMENT_TIMEOUT_SECONDS: f64 = 600.0;
 

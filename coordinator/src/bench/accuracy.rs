@@ -38,7 +38,7 @@ pub struct Options {
     pub implicit: (usize, f64),
     /// The study's explicit Euler: 2,000 steps of 2.5 ms.
     pub explicit: (usize, f64),
-    /// Newton iterations a quasi-static run may spend: well above the evaluations' 600, so
+    /// Newton iterations a quasi-static run may spend: well above the evaluations' default 300, so
     /// that the reference converges.
     pub iterations: usize,
     pub wall_clock: Duration,
