@@ -63,7 +63,8 @@ pub enum ProblemSpec {
 /// of 600 would have spared about 40% of their first two generations' time (an estimate
 /// from the stores: `docs/speed.md`, session 29).
 pub const PLACEMENT_ITERATIONS: usize = 300;
-/// The default safety net: ten times what the iteration bound takes on a 2-core machine.
+/// The default safety net: in the kept runs, on a 2-core machine shared with builds, 300
+/// iterations took at most 230 s at the slowest rate any evaluation went.
 pub const PLACEMENT_TIMEOUT_SECONDS: f64 = 600.0;
 
 #[derive(Debug, Error)]
