@@ -230,6 +230,34 @@ pub async fn run(opts: RunOptions) -> Result<()> {
     Ok(())
 }
 
+/// The unfinished runs in `store` of `spec`'s problem, or of a placement of the same scene
+/// under other settings, each with the flags of `brachyfit run` that resume it.
+async fn unfinished_runs_like(store: &Store, spec: &ProblemSpec) -> Result<Vec<String>> {
+    let digest = spec.digest();
+    let mut found = Vec::new();
+    for r in store.runs().await?.into_iter().filter(|r| !r.finished) {
+        let mut flags = format!("--seed {} --budget {}", r.seed, r.budget);
+        if r.problem != digest {
+            let Some(scene) = spec.scene() else { continue };
+            let Some(definition) = store.problem(&r.problem).await? else { continue };
+            let Ok(ProblemSpec::Placement { scene: theirs, iterations, timeout_seconds, improve_on, .. }) =
+                ProblemSpec::from_json(&definition)
+            else {
+                continue;
+            };
+            if theirs != scene {
+                continue;
+            }
+            flags += &format!(" --iterations {iterations} --timeout {timeout_seconds}");
+            if improve_on.is_none() {
+                flags += " --allow-worse-than-start";
+            }
+        }
+        found.push(format!("run {} ({flags})", r.id));
+    }
+    Ok(found)
+}
+
 /// What a local run did.
 pub struct LocalReport {
     pub run_id: i64,
@@ -264,21 +292,14 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
                 id
             }
             None => {
-                // A resume typed with another seed or budget starts a new run from nothing;
-                // say so while it is cheap to stop, naming what the store already holds.
-                let unfinished: Vec<String> = d
-                    .store()
-                    .runs()
-                    .await?
-                    .into_iter()
-                    .filter(|r| r.problem == digest && !r.finished)
-                    .map(|r| format!("run {} (--seed {} --budget {})", r.id, r.seed, r.budget))
-                    .collect();
+                // A resume typed with other flags starts a new run from nothing; say so
+                // while it is cheap to stop, naming what the store already holds.
+                let unfinished = unfinished_runs_like(&d.store(), spec).await?;
                 let id = d.submit_study("run", spec, &[opts.seed], opts.budget).await?.1[0];
                 if !unfinished.is_empty() {
                     eprintln!(
                         "starting run {id} in {}, which also holds unfinished runs of this problem: {}; \
-                         to resume one instead, stop this and give its --seed and --budget",
+                         to resume one instead, stop this and give its flags",
                         opts.db.display(),
                         unfinished.join(", ")
                     );
@@ -465,7 +486,40 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::remaining;
+    use super::*;
+    use brachyfit_common::benchmark::Kind;
+
+    #[tokio::test]
+    async fn a_new_run_names_the_unfinished_runs_it_could_have_resumed() {
+        let dir = std::env::temp_dir().join(format!("brachyfit-daemon-unfinished-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let store = Store::open(&dir.join("runs.db"), true).await.unwrap();
+        let scene = "5e".repeat(32);
+        store.put_scene(&scene, b"a scene bundle's bytes; this test never reads them").await.unwrap();
+        let placement = |scene: &str, iterations, improve_on: Option<Vec<f64>>| ProblemSpec::Placement {
+            scene: scene.into(),
+            case: "c".into(),
+            iterations,
+            timeout_seconds: 600.0,
+            improve_on,
+        };
+        let zdt1 = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 4 };
+        let mut d = Dispatcher::load(store.clone(), Duration::from_secs(60)).await.unwrap();
+        d.submit_study("run", &placement(&scene, 600, Some(vec![0.3, 0.1])), &[1], 3000).await.unwrap();
+        d.submit_study("run", &placement(&scene, 300, None), &[2], 3000).await.unwrap();
+        d.submit_study("run", &zdt1, &[1], 100).await.unwrap();
+        assert_eq!(
+            unfinished_runs_like(&store, &placement(&scene, 300, Some(vec![0.3, 0.1]))).await.unwrap(),
+            [
+                "run 1 (--seed 1 --budget 3000 --iterations 600 --timeout 600)",
+                "run 2 (--seed 2 --budget 3000 --iterations 300 --timeout 600 --allow-worse-than-start)"
+            ]
+        );
+        assert_eq!(unfinished_runs_like(&store, &zdt1).await.unwrap(), ["run 3 (--seed 1 --budget 100)"]);
+        let other_scene = placement(&"a0".repeat(32), 600, None);
+        assert!(unfinished_runs_like(&store, &other_scene).await.unwrap().is_empty());
+    }
 
     #[test]
     fn remaining_time_reads_in_the_unit_of_its_size() {

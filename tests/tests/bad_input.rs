@@ -63,7 +63,7 @@ fn bad_values_create_no_database() {
 #[test]
 fn bad_requests_leave_the_database_as_it_was() {
     let scratch = Scratch::new("bad-requests");
-    let d = Daemon::start(&scratch.0, 1_000);
+    let mut d = Daemon::start(&scratch.0, 1_000);
     let ok = d.cli(&["study", "submit", "--problem", "zdt2", "--dims", "4", "--budget", "100", "--seeds", "3"]);
     assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
     let status_before = String::from_utf8(d.cli(&["status"]).stdout).unwrap();
@@ -113,7 +113,6 @@ fn bad_requests_leave_the_database_as_it_was() {
 
     // A resume typed with another seed starts a new run, and says which runs it could have
     // resumed instead.
-    let mut d = d;
     d.kill();
     let args = ["run", "--problem", "zdt2", "--dims", "4", "--budget", "100", "--seed", "4", "--workers", "1"];
     let out = run("brachyfit", &[&args[..], &["--db", d.db.to_str().unwrap()]].concat());
