@@ -80,10 +80,8 @@ mod tests {
 
     #[test]
     fn tokens_are_created_private_and_compared_exactly() {
-        let dir = std::env::temp_dir().join(format!("brachyfit-token-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::scratch::dir("token");
         let path = dir.join("token");
-        let _ = std::fs::remove_file(&path);
         let t = Token::load_or_create(&path).unwrap();
         #[cfg(unix)]
         {

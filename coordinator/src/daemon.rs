@@ -491,9 +491,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_new_run_names_the_unfinished_runs_it_could_have_resumed() {
-        let dir = std::env::temp_dir().join(format!("brachyfit-daemon-unfinished-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::scratch::dir("daemon-unfinished");
         let store = Store::open(&dir.join("runs.db"), true).await.unwrap();
         let scene = "5e".repeat(32);
         store.put_scene(&scene, b"a scene bundle's bytes; this test never reads them").await.unwrap();

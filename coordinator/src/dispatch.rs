@@ -594,9 +594,7 @@ mod tests {
     /// Submits `results` as the first generation's of a one-run study of `spec` and returns
     /// status's hypervolume, then again after the dispatcher is reloaded from the file.
     async fn status_hypervolume(tag: &str, spec: &ProblemSpec, results: &[([f64; 2], f64)]) -> [Option<f64>; 2] {
-        let dir = std::env::temp_dir().join(format!("brachyfit-dispatch-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = crate::scratch::dir(&format!("dispatch-{tag}"));
         let db = dir.join("runs.db");
         let timeout = Duration::from_secs(60);
         let store = Store::open(&db, true).await.unwrap();

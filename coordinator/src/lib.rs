@@ -10,5 +10,7 @@ pub mod dispatch;
 pub mod optimizer;
 pub mod quality;
 pub mod report;
+#[cfg(test)]
+mod scratch;
 pub mod service;
 pub mod store;

@@ -338,16 +338,9 @@ async fn insert_state(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, run: i64, st
 mod tests {
     use super::*;
 
-    fn scratch(tag: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("brachyfit-store-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
-    }
-
     #[tokio::test]
     async fn another_database_is_refused_and_left_as_it_was() {
-        let dir = scratch("other");
+        let dir = crate::scratch::dir("store-other");
         let db = dir.join("other.db");
         let options =
             SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display())).unwrap().create_if_missing(true);
@@ -365,7 +358,7 @@ mod tests {
 
     #[tokio::test]
     async fn an_empty_file_becomes_a_store_only_where_one_is_to_be_created() {
-        let dir = scratch("empty");
+        let dir = crate::scratch::dir("store-empty");
         let db = dir.join("empty.db");
         std::fs::write(&db, b"").unwrap();
         let error = format!("{:#}", Store::open(&db, false).await.err().expect("refused"));
