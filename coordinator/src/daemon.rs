@@ -1,6 +1,6 @@
 //! The commands that run or talk to a coordinator: `serve` (the daemon), `run` (a
-//! coordinator and local worker processes in one command), `study submit`, `status` and
-//! `export`.
+//! coordinator and local worker processes in one command), `study submit`, `status`,
+//! `health` and `export`.
 
 use std::io::{IsTerminal, Write};
 use std::net::SocketAddr;
