@@ -42,6 +42,13 @@ pub struct SweepOptions {
     pub max_bisections: u32,
     /// The shortest step (a share of the whole path) before the sweep gives up.
     pub min_step: f64,
+    /// `Some((steps, share))`: the sweep also gives up when its last `steps` steps together
+    /// advanced less than `share` of the path still to go. A sphere pressing tissue against
+    /// fixed nodes approaches them like Zeno's runner, each step a fraction of a vanishing
+    /// clearance, and `min_step` stops that only after dozens of steps, each a Newton solve.
+    /// Measured against what is left, not against the whole path: a sweep that gets through
+    /// may crawl the same way over its last hundredth.
+    pub stall: Option<(usize, f64)>,
     pub newton: NewtonOptions,
     /// The relative residual the steps before the last are solved to: they only carry the
     /// tissue along (the barrier keeps each one free of crossings however loosely it is
@@ -59,6 +66,7 @@ impl Default for SweepOptions {
             max_steps: 400,
             max_bisections: 6,
             min_step: 1e-6,
+            stall: None,
             newton: NewtonOptions::default(),
             tolerance_along: 1e-3,
             wall_clock: Duration::from_secs(600),
@@ -143,9 +151,17 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
     // predicts the next equilibrium.
     let mut previous: Option<(Vec<V>, f64)> = None;
     let mut last_dt: Option<f64> = None;
+    // Where each step the sweep took began, for `stall`.
+    let mut history: Vec<f64> = Vec::new();
     while t < 1.0 {
         if steps >= options.max_steps {
             return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws, pacing));
+        }
+        if let Some((window, share)) = options.stall {
+            if window > 0 && history.len() >= window && t - history[history.len() - window] < share * (1.0 - t) {
+                tracing::debug!(t, window, share, "the sweep has stalled");
+                return Ok(end(Status::NotConverged { residual: 1.0 - t }, x, t, steps, &ws, pacing));
+            }
         }
         // The step each sphere's clearance allows with the tissue held where it is; after a
         // step, twice that step, the tissue carried along at its last velocity.
@@ -220,6 +236,7 @@ pub fn sweep(scene: &Scene, motions: &[Motion], options: &SweepOptions) -> Resul
             let newton = NewtonOptions { tolerance, ..newton };
             match minimize(&system, &mut trial, &mut load, None, &newton, &mut ws) {
                 End::Converged { .. } => {
+                    history.push(t);
                     previous = Some((std::mem::replace(&mut x, trial), t));
                     last_dt = Some(s - t);
                     t = s;
@@ -397,5 +414,36 @@ mod tests {
         assert_eq!(centre, motions[1].from.center);
         let radius = 0.1 + 6.4 * s.reached;
         assert!(3.0 + radius < 9.0, "the sphere reached {radius} mm, into the fixed wall");
+    }
+
+    /// Against fixed nodes the steps shrink with the clearance; `stall` stops the approach
+    /// sooner, near where the sweep would have stopped anyway, and leaves a sweep that gets
+    /// through as it was.
+    #[test]
+    fn a_stalled_sweep_gives_up_early_and_a_free_one_is_untouched() {
+        let scene = held_ball();
+        let at = |z: f64, radius: f64| Sphere { center: Vector3::new(0.0, 0.0, z), radius };
+        let pressing = [Motion { from: at(-3.0, 0.1), to: at(-3.0, 6.5) }];
+        let stalling = SweepOptions { stall: Some((3, 0.5)), ..SweepOptions::default() };
+        let slow = sweep(&scene, &pressing, &SweepOptions::default()).unwrap();
+        let fast = sweep(&scene, &pressing, &stalling).unwrap();
+        eprintln!("without: {} steps, {} iterations, reached {}", slow.steps, slow.iterations, slow.reached);
+        eprintln!("with: {} steps, {} iterations, reached {}", fast.steps, fast.iterations, fast.reached);
+        assert!(!slow.status.is_converged() && !fast.status.is_converged());
+        assert!(fast.steps < slow.steps && fast.iterations < slow.iterations, "{fast:?} against {slow:?}");
+        assert!(
+            fast.reached <= slow.reached && slow.reached - fast.reached < 0.01,
+            "{} against {}",
+            fast.reached,
+            slow.reached
+        );
+        assert_eq!(fast.limiting.map(|l| l.0), Some(0));
+
+        let opening = [Motion { from: at(0.0, 0.1), to: at(1.0, 6.5) }];
+        let plain = sweep(&scene, &opening, &SweepOptions::default()).unwrap();
+        let watched = sweep(&scene, &opening, &stalling).unwrap();
+        assert!(watched.status.is_converged());
+        assert_eq!(watched.positions, plain.positions);
+        assert_eq!(watched.iterations, plain.iterations);
     }
 }
