@@ -119,11 +119,11 @@ impl Evaluation {
         statics.newton.max_iterations = limits.iterations;
         // A padding sphere pressing tissue against the anchored base creeps towards it in ever
         // shorter steps until the budget is spent: on `patient2-venezia` such paddings took
-        // 60% of the first generation's time. Giving up once 10 steps have advanced less
-        // than a tenth of the path left spared 44% of the sweep iterations of 9 of them and
-        // fired on none of the 18 dearest sweeps that got through (`patient1-utrecht`,
-        // `patient2-venezia`), whose slowest 10 steps still covered 1.1 times what was left
-        // (docs/speed.md, session 30).
+        // 65% of the first generation's time. Giving up once 10 steps have advanced less
+        // than a tenth of the path left, 8 of them took 0.44 times the Newton iterations; it
+        // would have fired on none of the 18 dearest traced sweeps that got through
+        // (`patient1-utrecht`, `patient2-venezia`), whose slowest 10 steps still covered 1.1
+        // times what was left (docs/speed.md, session 30).
         let sweeping =
             SweepOptions { wall_clock: limits.wall_clock, threads, stall: Some((10, 0.1)), ..SweepOptions::default() };
         Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping })
