@@ -117,7 +117,7 @@ impl Evaluation {
         // the start at half the load with 200 left, and failed; let run on, the same
         // evaluation converged in 413 (`consistent`, 200/-300/100 N, 400 cm^3).
         statics.newton.max_iterations = limits.iterations;
-        // A padding sphere pressing tissue against the anchored base creeps towards it in ever
+        // A padding sphere pressing tissue against the fixed base creeps towards it in ever
         // shorter steps until the budget is spent: on `patient2-venezia` such paddings took
         // 65% of the first generation's time. Giving up once 10 steps have advanced less
         // than a tenth of the path left, 8 of them took 0.44 times the Newton iterations; it

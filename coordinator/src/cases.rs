@@ -73,9 +73,9 @@ pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>, resolution: f64) -
         padding.iter().map(|r| format!("{:.1}", d(r))).collect::<Vec<_>>().join(", ")
     };
     println!(
-        "  padding spheres 1-4 (diameters, mm): touch the wall at {}; meet the anchored base at {}",
+        "  padding spheres 1-4 (diameters, mm): touch the wall at {}; held by the fixed base at {}",
         diameters(|r| r.touches),
-        diameters(|r| r.anchored)
+        diameters(|r| r.held)
     );
     println!(
         "  pre-optimisation Dice: vagina-uterus {:.4}, bladder {:.4}; {:.1} s in all ({:.1} s meshing)",

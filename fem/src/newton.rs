@@ -41,7 +41,10 @@ pub struct NewtonOptions {
     pub deadline: Option<Instant>,
     /// Iterations the whole solve may spend, counted in its workspace across calls (load
     /// increments, volume rounds, sweep steps). Unlike `deadline`, it stops a crawl at the
-    /// same iterate on every machine.
+    /// same iterate on every machine. It is checked after the convergence test, so a call
+    /// that converges at its first iteration still ends converged once the budget is spent:
+    /// a sweep whose later steps need no Newton step runs a few past it (301-306 of 300 in
+    /// `patient2-venezia`'s stored paddings). That is deterministic, so it is left as it is.
     pub budget: Option<usize>,
 }
 
