@@ -156,9 +156,9 @@ pub fn start_score(evaluation: &Evaluation) -> ([f64; 2], [f64; 2]) {
 pub const BUILTIN_CASE: &str = "patient1-utrecht";
 /// Its default budget: two generations of the smallest population MAMaLGaM allows in ten
 /// dimensions (80), the least that is an optimisation rather than a sample. Meant to take
-/// about ten minutes on a 2-core machine; at today's cost of an evaluation (a median of
-/// 44 s on the box's first generation, 25 s of throughput on two workers) it takes a little
-/// over an hour.
+/// about ten minutes on a 2-core machine, it took 21 (session 33: 8.0 s of throughput an
+/// evaluation on two workers, most of it in the first generations' loadings that reach the
+/// iteration budget), on a day this machine ran about twice as fast as in earlier sessions.
 pub const BUILTIN_BUDGET: u64 = 160;
 
 /// The built-in phantom's scene in `dir`: its case folder `brachyfit-phantom` and scene

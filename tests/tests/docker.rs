@@ -1,12 +1,12 @@
 //! The shipped Dockerfile and compose file (`deploy/docker/`) on this machine's Docker
-//! engine: the image built from the Dockerfile unchanged, one coordinator and three
-//! workers brought up on the compose file's private network, a seeded study run through
-//! a killed worker, a worker cut off from the network for longer than a lease, and the
-//! coordinator's container restarted; the study ends on the front of an uninterrupted run
-//! with every evaluation recorded once. No registry is reachable here, so the base image
-//! the Dockerfile names is made first from Debian's packages (debootstrap, then
-//! `docker import`), unless the engine has it. Everything the test created (containers,
-//! network, volume, images) is removed at the end, and checked to be gone.
+//! engine: the image built from the Dockerfile unchanged, one coordinator and three workers
+//! brought up on the compose file's private network, a seeded study run through a killed
+//! worker, a worker cut off from the network for longer than a lease (the other paused
+//! meanwhile), and the coordinator's container restarted; the study ends on the front of an
+//! uninterrupted run with every evaluation recorded once. No registry is reachable here, so
+//! the base image the Dockerfile names is made first from Debian's packages (debootstrap,
+//! then `docker import`), unless the engine has it. Everything the test created
+//! (containers, network, volume, images) is removed at the end, and checked to be gone.
 
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -153,12 +153,17 @@ fn compose_with_a_worker_killed_one_partitioned_and_the_coordinator_restarted_gi
 
     let seen = remote.wait_progress(2 * BUDGET / 5, Duration::from_secs(120));
     assert!(seen < 3 * BUDGET / 5, "a worker cut off mid-run (saw {seen} of {BUDGET})");
+    // The one other live worker is frozen for as long, so that the run cannot end during
+    // the partition however fast its evaluations go (one worker alone once did the last
+    // 12,000 in it).
+    checked(docker(&["pause", &workers[2]]), "docker pause");
     checked(docker(&["network", "disconnect", &network, &workers[1]]), "docker network disconnect");
-    // Longer than a lease: the coordinator gives the cut-off worker's tasks to others (by
-    // expiry, or at once as backups of a generation's last tasks), and whatever it sends
-    // after it is back is checked against leases it no longer holds.
+    // Longer than a lease: both workers' leases expire, their tasks go out again to whoever
+    // asks (or at once as backups of a generation's last tasks), and whatever either sends
+    // once it is back is checked against leases it no longer holds.
     std::thread::sleep(Duration::from_millis(3 * LEASE_MS));
     checked(docker(&["network", "connect", &network, &workers[1]]), "docker network connect");
+    checked(docker(&["unpause", &workers[2]]), "docker unpause");
 
     let seen = remote.wait_progress(3 * BUDGET / 5, Duration::from_secs(120));
     assert!(seen < BUDGET, "the coordinator restarted mid-run (saw {seen} of {BUDGET})");
