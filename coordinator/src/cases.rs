@@ -156,7 +156,7 @@ pub fn start_score(evaluation: &Evaluation) -> ([f64; 2], [f64; 2]) {
 pub const BUILTIN_CASE: &str = "patient1-utrecht";
 /// Its default budget: two generations of the smallest population MAMaLGaM allows in ten
 /// dimensions (80), the least that is an optimisation rather than a sample. Meant to take
-/// about ten minutes on a 2-core machine, it took 21 (session 33: 8.0 s of throughput an
+/// about ten minutes on a 2-core machine, it took 22 (session 33: 8.0 s of throughput an
 /// evaluation on two workers, most of it in the first generations' loadings that reach the
 /// iteration budget), on a day this machine ran about twice as fast as in earlier sessions.
 pub const BUILTIN_BUDGET: u64 = 160;
