@@ -56,12 +56,13 @@ pub enum ProblemSpec {
 
 /// The default iteration bound of a placement's evaluation (the padding's sweep and the
 /// equilibrium together). The solves that need more are the far-fetched settings of a run's
-/// first generations, and they took most of its time. In the two kept runs (`docs/runs`), no
-/// setting on either front took more than 165 iterations; in `consistent`, none of the 1,290
-/// with Dice above 0.9 on both organs more than 200; in `patient1-utrecht` (1,468
-/// evaluations), none of the 945 that fitted both organs better than the start more than
-/// 266. Cutting both at 300 instead of 600 would have spared about 40% of their first two
-/// generations' time (an estimate from the stores: `docs/speed.md`, session 29).
+/// first generations, and they took most of its time. In the two runs kept at 600
+/// (`docs/runs`), no setting on either front took more than 180 iterations; in `consistent`,
+/// none of the 1,290 with Dice above 0.9 on both organs more than 200; in
+/// `patient1-utrecht`, none of the 2,253 of its 3,000 that fitted both organs better than the
+/// start more than 266. Cutting both at 300 instead of 600 would have spared about 40% of
+/// their first two generations' time (an estimate from the stores: `docs/speed.md`, session
+/// 29).
 pub const PLACEMENT_ITERATIONS: usize = 300;
 /// The default safety net: in the kept runs, on a 2-core machine shared with builds, 300
 /// iterations took at most 230 s at the slowest rate any evaluation went.

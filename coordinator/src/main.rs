@@ -60,7 +60,7 @@ enum Command {
         #[command(flatten)]
         problem: ProblemArgs,
         /// Evaluations (default: 3,000; for the built-in phantom, 160: two generations,
-        /// meant to take ten minutes on two cores and taking about an hour today).
+        /// meant to take ten minutes on two cores; 22 minutes measured, README).
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         budget: Option<u64>,
         #[arg(long, default_value_t = 1)]
