@@ -95,6 +95,7 @@ impl Scored {
 
 impl Evaluation {
     pub fn new(bundle: Bundle, limits: Limits) -> Result<Evaluation, String> {
+        brachyfit_fem::arithmetic::check().map_err(|e| e.to_string())?;
         let map = bundle.targets.labels()?;
         let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
         let target = |label: u16| {

@@ -183,6 +183,8 @@ pub fn simulate(scene: &Path, settings: &[(String, f64)], out: &Path, limits: Li
     if out.exists() {
         return Err(error(out, "already exists; choose a new folder for the output").into());
     }
+    // Here as well as in the evaluation, so that the CPU is named as what is wrong, not the scene.
+    brachyfit_fem::arithmetic::check()?;
     let (bundle, digest) = Bundle::read(scene, None)?;
     let p = Params::with_settings(&bundle.scene, settings).map_err(|e| anyhow::anyhow!("--params: {e}"))?;
     let started = std::time::Instant::now();

@@ -4,6 +4,7 @@
 //! optimiser. One energy (elastic + loads + contact barrier + lumen volume + inertia) is
 //! shared by the quasi-static, implicit and explicit solvers.
 
+pub mod arithmetic;
 pub mod contact;
 pub mod distance;
 pub mod dynamics;

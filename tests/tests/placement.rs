@@ -4,7 +4,7 @@
 //! scene must reach the workers, and a result must not depend on the process that computed
 //! it. No unit test exercises this whole.
 
-use brachyfit_tests::{Daemon, Scratch, run};
+use brachyfit_tests::{Daemon, Scratch, binary, run};
 use serde_json::Value;
 
 fn last_json(out: &std::process::Output) -> Value {
@@ -117,6 +117,44 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
     }
 }
 
+/// An exported evaluation row's parameters as `simulate --params` takes them.
+fn settings(c: &[&str]) -> String {
+    let name = |k: usize| brachyfit_common::placement::NAMES[k];
+    (0..10).map(|k| format!("{}={}", name(k), c[11 + k])).collect::<Vec<_>>().join(",")
+}
+
+/// An evaluation simulated again on other CPUs, under QEMU's user-mode emulation
+/// (`qemu-x86_64 -cpu MODEL`; scripts/test installs it): a Haswell (AVX2 and FMA, no
+/// AVX-512) writes the same meshes, to the last bit, as this machine did into `native`; a
+/// Nehalem (no FMA) is refused with nothing written (`brachyfit_fem::arithmetic`). Meshes,
+/// not objectives: after a few iterations the Dice values can hide a difference in the last
+/// bits of the positions.
+#[cfg(target_arch = "x86_64")]
+fn other_cpus(scratch: &Scratch, scene: &str, row: &str, iterations: &str, native: &std::path::Path) {
+    let c: Vec<&str> = row.split(',').collect();
+    let under = |cpu: &str, out: &std::path::Path| {
+        std::process::Command::new("qemu-x86_64")
+            .args(["-cpu", cpu])
+            .arg(binary("brachyfit"))
+            .args(["simulate", "--scene", scene, "--iterations", iterations, "--params", &settings(&c)])
+            .arg("--out")
+            .arg(out)
+            .output()
+            .expect("qemu-x86_64 runs (Debian's qemu-user; scripts/test installs it)")
+    };
+    let haswell = scratch.path("haswell");
+    last_json(&under("Haswell", &haswell));
+    for mesh in ["vagina-uterus-simulated.vtu", "bladder-simulated.vtu"] {
+        let (a, b) = (std::fs::read(native.join(mesh)).unwrap(), std::fs::read(haswell.join(mesh)).unwrap());
+        assert!(a == b, "{mesh}: an AVX2 CPU gives other bits than this one");
+    }
+    let nehalem = scratch.path("nehalem");
+    let refused = under("Nehalem", &nehalem);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("this CPU lacks AVX2 and FMA"), "{err}");
+    assert!(!nehalem.exists(), "nothing written on a refused CPU");
+}
+
 #[test]
 fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     let scratch = Scratch::new("phantom-prepare");
@@ -173,7 +211,6 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     for label in [1, 2] {
         assert!(masks.labels.contains(&label), "label {label} missing from the masks");
     }
-    let name = |k: usize| brachyfit_common::placement::NAMES[k];
     let bad = run("brachyfit", &["simulate", "--scene", scene, "--out", "x", "--params", "padding_1=50"]);
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("`padding_1`"));
     assert!(!std::path::Path::new("x").exists(), "nothing written for a refused setting");
@@ -205,7 +242,6 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
         let c: Vec<&str> = row.split(',').collect();
         assert_eq!(c[3], "ok", "{row}");
         assert!(row.contains("\"\"dice\"\":["), "the worker's details are stored: {row}");
-        let params: Vec<String> = (0..10).map(|k| format!("{}={}", name(k), c[11 + k])).collect();
         let again = scratch.path(&format!("again-{}", c[2]));
         let one = last_json(&run(
             "brachyfit",
@@ -220,7 +256,7 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
                 "--threads",
                 "2",
                 "--params",
-                &params.join(","),
+                &settings(&c),
             ],
         ));
         let f: Vec<f64> = [c[4], c[5]].iter().map(|v| v.parse().unwrap()).collect();
@@ -230,6 +266,11 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
             g.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
         );
         assert_eq!(c[6].parse::<f64>().unwrap().to_bits(), one["violation"].as_f64().unwrap().to_bits(), "{row}");
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let idx = rows[0].split(',').nth(2).unwrap();
+        other_cpus(&scratch, scene, rows[0], iterations, &scratch.path(&format!("again-{idx}")));
     }
 
     check_report(&scratch, &db, &rows, report);
