@@ -14,8 +14,8 @@
 #[derive(Debug, thiserror::Error)]
 #[error(
     "this CPU lacks {0}: the solver's kernels would round differently from those of CPUs \
-     that have it (AVX2 and FMA, x86-64 from 2013 on), and an evaluation must give the same \
-     bits on every worker"
+     that have it (AVX2 and FMA: Intel from Haswell, 2013, AMD from Excavator, 2015), and an \
+     evaluation must give the same bits on every worker"
 )]
 pub struct UnsupportedCpu(&'static str);
 

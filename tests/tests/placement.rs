@@ -119,8 +119,8 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
 
 /// An exported evaluation row's parameters as `simulate --params` takes them.
 fn settings(c: &[&str]) -> String {
-    let name = |k: usize| brachyfit_common::placement::NAMES[k];
-    (0..10).map(|k| format!("{}={}", name(k), c[11 + k])).collect::<Vec<_>>().join(",")
+    let names = brachyfit_common::placement::NAMES.iter();
+    names.enumerate().map(|(k, n)| format!("{n}={}", c[11 + k])).collect::<Vec<_>>().join(",")
 }
 
 /// An evaluation simulated again on other CPUs, under QEMU's user-mode emulation
