@@ -5,6 +5,11 @@
 //! Knows images, grids and surfaces; uses the FEM engine's meshes; knows nothing of the
 //! optimiser, gRPC or the database.
 
+/// The evaluator's identity: the package version and the digest of the sources, lock file
+/// and compiler it was built from (`build.rs`). Workers and coordinators of other builds may
+/// round differently, so they do not work together.
+pub const EVALUATOR: &str = concat!(env!("CARGO_PKG_VERSION"), "+", env!("BRACHYFIT_EVALUATOR_BUILD"));
+
 pub mod anatomy;
 pub mod applicator;
 pub mod bundle;

@@ -71,6 +71,8 @@ pub fn default_token_file(db: &Path) -> PathBuf {
 }
 
 async fn start(opts: &ServeOptions) -> Result<(Shared, tokio::net::TcpListener, Token)> {
+    // The coordinator's arithmetic is its workers' reference (`identity`).
+    brachyfit_fem::arithmetic::check()?;
     // Every listener, loopback or not, requires the token; it is created on first start.
     let token = Token::load_or_create(&opts.token_file)?;
     let store = Store::open(&opts.db, true).await?;

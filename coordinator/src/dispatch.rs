@@ -20,6 +20,7 @@ use anyhow::{Context, Result};
 use tracing::{info, warn};
 
 use crate::commit::Committer;
+use crate::identity;
 use crate::optimizer::{Config, Mamalgam};
 use crate::quality;
 use crate::store::{Evaluation, Pending, Store};
@@ -143,13 +144,30 @@ pub struct Dispatcher {
 
 impl Dispatcher {
     /// Loads every run from the store: the last committed state of each unfinished run,
-    /// with the results already recorded for its open generation told again.
+    /// with the results already recorded for its open generation told again. Refuses,
+    /// before writing anything, a store with an unfinished run of another build.
     pub async fn load(store: Store, lease_timeout: Duration) -> Result<Self> {
+        let rows = store.runs().await?;
+        let this = identity::this_build();
+        for row in rows.iter().filter(|r| !r.finished) {
+            if let Some(build) = row.build.as_deref().filter(|b| *b != this) {
+                anyhow::bail!(
+                    "run {} was evaluated by another build ({}): resuming it here would not give the \
+                     bits of an uninterrupted run; resume it with that build's binaries (`brachyfit \
+                     --version` names a build), or start new runs in another database",
+                    row.id,
+                    identity::difference(build)
+                );
+            }
+        }
+        for row in rows.iter().filter(|r| !r.finished && r.build.is_none()) {
+            store.adopt_build(row.id, this).await?;
+        }
         let epoch = store.next_epoch().await?;
         let mut runs = BTreeMap::new();
         let mut problems = HashMap::new();
         let mut specs = HashMap::new();
-        for row in store.runs().await? {
+        for row in rows {
             if !problems.contains_key(&row.problem) {
                 let def = store.problem(&row.problem).await?.context("a run names a problem the store lacks")?;
                 // A definition this build cannot read still serves its workers; only its
@@ -274,7 +292,7 @@ impl Dispatcher {
         let definition = spec.canonical_bytes();
         self.store.put_problem(&digest, &definition).await?;
         let refs: Vec<(u64, &Mamalgam)> = states.iter().map(|(s, m)| (*s, m)).collect();
-        let (study, ids) = self.store.create_study(name, &digest, budget, &refs).await?;
+        let (study, ids) = self.store.create_study(name, &digest, budget, identity::this_build(), &refs).await?;
         self.problems.insert(digest.clone(), definition);
         for ((seed, opt), id) in states.into_iter().zip(&ids) {
             self.runs.insert(
@@ -659,5 +677,47 @@ mod tests {
         let results = [([0.2, 0.05], 0.0), ([0.0, 0.5], 0.0), ([0.1, 0.01], 1.2)];
         let want = Some(hypervolume_2d(&[[0.2, 0.05]], quality::DICE_REFERENCE));
         assert_eq!(status_hypervolume("start", &spec, &results).await, [want; 2]);
+    }
+
+    /// A run recorded with another build is not resumed, since the rest of it would have
+    /// other bits, and the refusal writes nothing; a run recorded before builds were takes
+    /// the build that resumes it, and a finished run of another build is no obstacle.
+    #[tokio::test]
+    async fn a_run_of_another_build_is_not_resumed() {
+        use sqlx::Connection;
+        let dir = crate::scratch::dir("dispatch-build");
+        let db = dir.join("runs.db");
+        let timeout = Duration::from_secs(60);
+        let store = Store::open(&db, true).await.unwrap();
+        let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
+        let mut d = Dispatcher::load(store.clone(), timeout).await.unwrap();
+        d.submit_study("b", &spec, &[1, 2], 100).await.unwrap();
+        drop(d);
+        let this = identity::this_build();
+        let builds = |rows: Vec<crate::store::RunRow>| rows.into_iter().map(|r| r.build).collect::<Vec<_>>();
+        assert_eq!(builds(store.runs().await.unwrap()), [Some(this.to_string()), Some(this.to_string())]);
+
+        let other = "evaluator 0.1.0+0123456789abcdef optimizer 0.1.0+fedcba9876543210 arithmetic 0000000000000000";
+        let url = format!("sqlite://{}", db.display());
+        let mut raw = sqlx::SqliteConnection::connect(&url).await.unwrap();
+        let set = |sql: &'static str| sqlx::query(sql);
+        set("UPDATE runs SET build = ? WHERE id = 1").bind(other).execute(&mut raw).await.unwrap();
+        set("UPDATE runs SET build = NULL WHERE id = 2").execute(&mut raw).await.unwrap();
+        let e = Dispatcher::load(store.clone(), timeout).await.err().expect("refused").to_string();
+        let part = |line: &str, k: usize| line.split(' ').nth(k).unwrap().to_string();
+        let want = format!(
+            "run 1 was evaluated by another build (its evaluator is 0.1.0+0123456789abcdef, this build's {}; \
+             its optimizer is 0.1.0+fedcba9876543210, this build's {}; its arithmetic is 0000000000000000, \
+             this build's {})",
+            part(this, 1),
+            part(this, 3),
+            part(this, 5)
+        );
+        assert!(e.contains(&want), "{e}");
+        assert_eq!(builds(store.runs().await.unwrap()), [Some(other.to_string()), None], "nothing written");
+
+        set("UPDATE runs SET finished = 1 WHERE id = 1").execute(&mut raw).await.unwrap();
+        Dispatcher::load(store.clone(), timeout).await.unwrap();
+        assert_eq!(builds(store.runs().await.unwrap()), [Some(other.to_string()), Some(this.to_string())]);
     }
 }

@@ -7,6 +7,7 @@ pub mod cases;
 pub mod commit;
 pub mod daemon;
 pub mod dispatch;
+pub mod identity;
 pub mod optimizer;
 pub mod quality;
 pub mod report;

@@ -17,6 +17,7 @@ use brachyfit_coordinator::{bench, cases, daemon};
 #[command(
     name = "brachyfit",
     version,
+    long_version = brachyfit_coordinator::identity::long_version(),
     about = "Bi-objective calibration of brachytherapy applicator-placement simulations"
 )]
 struct Cli {

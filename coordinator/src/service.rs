@@ -17,14 +17,13 @@ use tracing::{error, info};
 
 use crate::auth::Token;
 use crate::dispatch::{Dispatcher, Report, Verdict};
+use brachyfit_case::EVALUATOR;
 use brachyfit_common::problem::ProblemSpec;
+use brachyfit_fem::arithmetic;
 use brachyfit_proto::v1::admin_server::{Admin, AdminServer};
 use brachyfit_proto::v1::work_server::{Work, WorkServer};
 use brachyfit_proto::v1::*;
 
-/// The version of the evaluators a worker must bring: a result computed by other code
-/// would break the run's reproducibility.
-pub const EVALUATOR_VERSION: &str = env!("CARGO_PKG_VERSION");
 /// The most tasks one lease call hands out.
 const MAX_TASKS_PER_LEASE: usize = 64;
 /// The longest a lease call waits for work.
@@ -68,10 +67,22 @@ impl Work for Shared {
                 brachyfit_proto::PROTOCOL_VERSION
             )));
         }
-        if r.evaluator_version != EVALUATOR_VERSION {
+        // A result computed by other code, or by the same code on a machine that rounds
+        // otherwise, would break the run's reproducibility.
+        if r.evaluator_version != EVALUATOR {
             return Err(Status::failed_precondition(format!(
-                "evaluator version {} refused: this coordinator's runs need version {EVALUATOR_VERSION}",
+                "evaluator version {} refused: this coordinator's runs need version {EVALUATOR} \
+                 (workers are built from the coordinator's sources, lock file and compiler)",
                 r.evaluator_version
+            )));
+        }
+        if r.arithmetic != arithmetic::fingerprint() {
+            return Err(Status::failed_precondition(format!(
+                "arithmetic {} refused: this coordinator's is {}, so the worker's machine would round \
+                 evaluations differently (another CPU class, architecture or C maths library); run \
+                 workers on machines like the coordinator's",
+                r.arithmetic,
+                arithmetic::fingerprint()
             )));
         }
         let id = format!("{}-{}", r.worker_name, worker_id());

@@ -55,6 +55,9 @@ pub struct RunRow {
     pub problem: String,
     pub budget: u64,
     pub finished: bool,
+    /// The identity of the build that evaluates it (`identity::this_build`); `None` for
+    /// runs created before builds were recorded.
+    pub build: Option<String>,
 }
 
 /// Opening a store migrates it, and migrating writes. A file that is some other SQLite
@@ -158,6 +161,7 @@ impl Store {
         name: &str,
         problem: &str,
         budget: u64,
+        build: &str,
         runs: &[(u64, &Mamalgam)],
     ) -> Result<(i64, Vec<i64>)> {
         let mut tx = self.pool.begin().await?;
@@ -170,9 +174,10 @@ impl Store {
             .get(0);
         let mut ids = Vec::new();
         for (seed, state) in runs {
-            let id: i64 = sqlx::query("INSERT INTO runs (study_id, seed) VALUES (?, ?) RETURNING id")
+            let id: i64 = sqlx::query("INSERT INTO runs (study_id, seed, build) VALUES (?, ?, ?) RETURNING id")
                 .bind(study)
                 .bind(*seed as i64)
+                .bind(build)
                 .fetch_one(&mut *tx)
                 .await?
                 .get(0);
@@ -185,7 +190,7 @@ impl Store {
 
     pub async fn runs(&self) -> Result<Vec<RunRow>> {
         let rows = sqlx::query(
-            "SELECT runs.id, runs.study_id, runs.seed, studies.problem, studies.budget, runs.finished
+            "SELECT runs.id, runs.study_id, runs.seed, studies.problem, studies.budget, runs.finished, runs.build
              FROM runs JOIN studies ON studies.id = runs.study_id ORDER BY runs.id",
         )
         .fetch_all(&self.pool)
@@ -199,8 +204,19 @@ impl Store {
                 problem: r.get(3),
                 budget: r.get::<i64, _>(4) as u64,
                 finished: r.get::<i64, _>(5) != 0,
+                build: r.get(6),
             })
             .collect())
+    }
+
+    /// Records the build of a run that has none recorded (one created before builds were).
+    pub async fn adopt_build(&self, run: i64, build: &str) -> Result<()> {
+        sqlx::query("UPDATE runs SET build = ? WHERE id = ? AND build IS NULL")
+            .bind(build)
+            .bind(run)
+            .execute(&self.pool)
+            .await?;
+        Ok(())
     }
 
     /// The last committed optimiser state of a run.

@@ -1,6 +1,7 @@
 //! Who may lease and submit: a wrong token is refused on every call, another protocol
-//! version at registration, a worker without the problem's digest gets no task and cannot
-//! submit one, and a result arriving after its lease expired is recorded at most once.
+//! version, evaluator build or arithmetic at registration, a worker without the problem's
+//! digest gets no task and cannot submit one, and a result arriving after its lease expired
+//! is recorded at most once.
 
 use std::time::Duration;
 
@@ -23,12 +24,14 @@ async fn client(d: &Daemon, token: &str) -> Client {
     WorkClient::with_interceptor(channel, auth)
 }
 
+/// What a worker of this build on this machine sends, with the protocol version given.
 fn register_request(version: u32) -> RegisterRequest {
     RegisterRequest {
         worker_name: "probe".into(),
         protocol_version: version,
-        evaluator_version: env!("CARGO_PKG_VERSION").into(),
+        evaluator_version: brachyfit_case::EVALUATOR.into(),
         cores: 1,
+        arithmetic: brachyfit_fem::arithmetic::fingerprint().into(),
     }
 }
 
@@ -86,6 +89,23 @@ fn leases_and_results_are_fenced() {
         let e = good.register(register_request(99)).await.unwrap_err();
         assert_eq!(e.code(), Code::FailedPrecondition);
         assert!(e.message().contains("protocol version 99"), "{}", e.message());
+        // Another build of the evaluator, or a machine that rounds otherwise: refused, naming
+        // both sides.
+        let other = RegisterRequest {
+            evaluator_version: "0.1.0+0123456789abcdef".into(),
+            ..register_request(brachyfit_proto::PROTOCOL_VERSION)
+        };
+        let e = good.register(other).await.unwrap_err();
+        assert_eq!(e.code(), Code::FailedPrecondition);
+        assert!(e.message().contains("0.1.0+0123456789abcdef") && e.message().contains(brachyfit_case::EVALUATOR));
+        let other = RegisterRequest {
+            arithmetic: "0000000000000000".into(),
+            ..register_request(brachyfit_proto::PROTOCOL_VERSION)
+        };
+        let e = good.register(other).await.unwrap_err();
+        assert_eq!(e.code(), Code::FailedPrecondition);
+        assert!(e.message().contains("arithmetic 0000000000000000 refused"), "{}", e.message());
+        assert!(e.message().contains(brachyfit_fem::arithmetic::fingerprint()), "{}", e.message());
 
         let reg = good.register(register_request(brachyfit_proto::PROTOCOL_VERSION)).await.unwrap().into_inner();
         let digest = reg.problems[0].clone();
@@ -160,6 +180,32 @@ fn leases_and_results_are_fenced() {
     let mut stderr = String::new();
     std::io::Read::read_to_string(w.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
     assert!(stderr.contains("token"), "{stderr}");
+}
+
+/// A worker on a CPU that rounds otherwise (QEMU's Nehalem: no FMA) stops before it
+/// registers, saying what the CPU lacks, and is never counted among the coordinator's
+/// workers.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn a_worker_on_a_cpu_that_rounds_otherwise_never_registers() {
+    let scratch = Scratch::new("nehalem-worker");
+    let d = Daemon::start(&scratch.0, 1_000);
+    let out = d.cli(&["study", "submit", "--problem", "zdt1", "--dims", "4", "--budget", "100", "--seeds", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let worker = std::process::Command::new("qemu-x86_64")
+        .args(["-cpu", "Nehalem"])
+        .arg(brachyfit_tests::binary("brachyfit-worker"))
+        .args(["work", "--coordinator", &d.url(), "--give-up-after", "10", "--token-file"])
+        .arg(&d.token)
+        .arg("--cache")
+        .arg(scratch.path("cache"))
+        .output()
+        .expect("qemu-x86_64 runs (Debian's qemu-user; scripts/test installs it)");
+    let err = String::from_utf8_lossy(&worker.stderr);
+    assert!(!worker.status.success() && err.contains("this CPU lacks AVX2 and FMA"), "{err}");
+    let status = d.cli(&["status"]);
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(text.contains("workers 0 live leases 0"), "{text}");
 }
 
 /// The health service is the one call that needs no token (container engines and load

@@ -128,7 +128,9 @@ fn settings(c: &[&str]) -> String {
 /// AVX-512) writes the same meshes, to the last bit, as this machine did into `native`; a
 /// Nehalem (no FMA) is refused with nothing written (`brachyfit_fem::arithmetic`). Meshes,
 /// not objectives: after a few iterations the Dice values can hide a difference in the last
-/// bits of the positions.
+/// bits of the positions. The arithmetic fingerprint a worker registers with follows: the
+/// Haswell's is this machine's and the Nehalem's is not, so a coordinator here would take
+/// the first as a worker and refuse the second.
 #[cfg(target_arch = "x86_64")]
 fn other_cpus(scratch: &Scratch, scene: &str, row: &str, iterations: &str, native: &std::path::Path) {
     let c: Vec<&str> = row.split(',').collect();
@@ -148,6 +150,24 @@ fn other_cpus(scratch: &Scratch, scene: &str, row: &str, iterations: &str, nativ
         let (a, b) = (std::fs::read(native.join(mesh)).unwrap(), std::fs::read(haswell.join(mesh)).unwrap());
         assert!(a == b, "{mesh}: an AVX2 CPU gives other bits than this one");
     }
+    let fingerprint = |cpu: Option<&str>| {
+        let mut command = match cpu {
+            Some(cpu) => {
+                let mut c = std::process::Command::new("qemu-x86_64");
+                c.args(["-cpu", cpu]).arg(binary("brachyfit-worker"));
+                c
+            }
+            None => std::process::Command::new(binary("brachyfit-worker")),
+        };
+        let out = command.arg("--version").output().expect("brachyfit-worker --version runs");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8(out.stdout).unwrap();
+        text.lines().find_map(|l| l.strip_prefix("arithmetic ")).expect("an arithmetic line").to_string()
+    };
+    let here = fingerprint(None);
+    assert_eq!(here, brachyfit_fem::arithmetic::fingerprint(), "the worker's fingerprint is this process's");
+    assert_eq!(fingerprint(Some("Haswell")), here, "an AVX2 CPU registers as one that rounds like this one");
+    assert_ne!(fingerprint(Some("Nehalem")), here, "a CPU without FMA registers as one that rounds otherwise");
     let nehalem = scratch.path("nehalem");
     let refused = under("Nehalem", &nehalem);
     let err = String::from_utf8_lossy(&refused.stderr);

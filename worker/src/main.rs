@@ -18,10 +18,23 @@ use serde_json::{Value, json};
 use brachyfit_common::benchmark::{Benchmark, Kind};
 
 #[derive(Parser)]
-#[command(name = "brachyfit-worker", version, about = "Evaluates brachyfit parameter vectors")]
+#[command(name = "brachyfit-worker", version, long_version = long_version(), about = "Evaluates brachyfit parameter vectors")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// `--version`: what the coordinator compares at registration, one a line.
+fn long_version() -> &'static str {
+    static TEXT: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    TEXT.get_or_init(|| {
+        format!(
+            "{}\nevaluator {}\narithmetic {}",
+            env!("CARGO_PKG_VERSION"),
+            brachyfit_case::EVALUATOR,
+            brachyfit_fem::arithmetic::fingerprint()
+        )
+    })
 }
 
 #[derive(Subcommand)]

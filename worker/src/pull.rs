@@ -19,8 +19,6 @@ use brachyfit_common::problem::{ProblemSpec, is_digest};
 use brachyfit_proto::v1::work_client::WorkClient;
 use brachyfit_proto::v1::*;
 
-pub const EVALUATOR_VERSION: &str = env!("CARGO_PKG_VERSION");
-
 #[derive(Clone, Debug)]
 pub struct Settings {
     pub coordinator: String,
@@ -63,7 +61,8 @@ fn auth(token: &str) -> Result<AuthInterceptor> {
 /// Fatal refusals end the worker; anything else is retried after a backoff.
 fn is_fatal(status: &Status) -> bool {
     matches!(status.code(), Code::Unauthenticated | Code::PermissionDenied)
-        || (status.code() == Code::FailedPrecondition && status.message().contains("version"))
+        || (status.code() == Code::FailedPrecondition
+            && (status.message().contains("version") || status.message().contains("arithmetic")))
 }
 
 /// The current registration and the leases being evaluated, shared with the heartbeat
@@ -80,6 +79,9 @@ struct Held {
 
 /// Runs until `stop` resolves or the coordinator stays unreachable past the limit.
 pub async fn run(settings: Settings, stop: impl std::future::Future<Output = ()>) -> Result<()> {
+    // Before registering, so that a CPU known to round otherwise is named as such and never
+    // counted among the coordinator's workers.
+    brachyfit_fem::arithmetic::check()?;
     tokio::pin!(stop);
     let mut held = Held { problems: HashMap::new() };
     std::fs::create_dir_all(&settings.cache)
@@ -155,8 +157,9 @@ async fn session(settings: &Settings, held: &mut Held, in_flight: Arc<Mutex<InFl
         .register(RegisterRequest {
             worker_name: settings.name.clone(),
             protocol_version: brachyfit_proto::PROTOCOL_VERSION,
-            evaluator_version: EVALUATOR_VERSION.into(),
+            evaluator_version: brachyfit_case::EVALUATOR.into(),
             cores: std::thread::available_parallelism().map_or(1, |n| n.get()) as u32,
+            arithmetic: brachyfit_fem::arithmetic::fingerprint().into(),
         })
         .await
         .map_err(|s| {

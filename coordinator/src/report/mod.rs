@@ -46,6 +46,8 @@ pub struct Run {
     pub timeout_seconds: f64,
     /// The start's objectives, where the run had to beat them.
     pub improve_on: Option<Vec<f64>>,
+    /// The build that evaluated it (`identity`), where recorded.
+    pub build: Option<String>,
 }
 
 /// One case's runs, as read from the store.
@@ -140,6 +142,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
             iterations,
             timeout_seconds,
             improve_on: improve_on.clone(),
+            build: row.build.clone(),
         });
         for e in store.evaluations(row.id, None).await? {
             c.seconds.push(e.seconds);
@@ -243,10 +246,9 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
         let e = Evaluation::new(bundle.clone(), limits).map_err(|e| anyhow::anyhow!("case {}: {e}", case.name))?;
         evaluations.push((bound(run), e));
     }
-    let evaluation_of = |s: &Solution| {
-        let run = case.runs.iter().find(|r| r.id == s.id.run).expect("a solution's run is the case's");
-        &evaluations.iter().find(|(b, _)| *b == bound(run)).expect("an evaluation per bound").1
-    };
+    let run_of = |s: &Solution| case.runs.iter().find(|r| r.id == s.id.run).expect("a solution's run is the case's");
+    let evaluation_of =
+        |s: &Solution| &evaluations.iter().find(|(b, _)| *b == bound(run_of(s))).expect("an evaluation per bound").1;
     let b = &bundle;
     let (start_dice, start_rms) = crate::cases::start_score(&evaluations[0].1);
     let fronts = front::fronts(&case.solutions);
@@ -261,7 +263,7 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
     for &i in &wanted {
         let s = &case.solutions[i];
         eprintln!("{}: simulating solution {} again", case.name, s.id);
-        resimulated.push(resimulate(evaluation_of(s), s));
+        resimulated.push(resimulate(evaluation_of(s), s, run_of(s).build.as_deref()));
     }
     for r in &resimulated {
         if let Some(scored) = &r.scored {
@@ -306,7 +308,9 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
     Ok(Written { folder: folder.to_string(), fronts, start_dice, start_rms, resimulated, progress, start_hypervolume })
 }
 
-fn resimulate(evaluation: &Evaluation, s: &Solution) -> Resimulated {
+/// `built_by`: the build that evaluated the solution's run, where recorded; another build
+/// is the likely reason for other bits, and the warning says so.
+fn resimulate(evaluation: &Evaluation, s: &Solution, built_by: Option<&str>) -> Resimulated {
     let result = Params::from_vector(&s.params).and_then(|p| evaluation.evaluate(&p));
     match result {
         Ok(scored) => {
@@ -314,7 +318,13 @@ fn resimulate(evaluation: &Evaluation, s: &Solution) -> Resimulated {
             let reproduced =
                 bits(scored.objectives()) == bits(s.objectives) && scored.violation.to_bits() == s.violation.to_bits();
             if !reproduced {
-                eprintln!("warning: solution {} did not reproduce its stored objectives bit for bit", s.id);
+                let why = match built_by {
+                    Some(b) if b != crate::identity::this_build() => {
+                        format!(" (its run was evaluated by another build: {})", crate::identity::difference(b))
+                    }
+                    _ => String::new(),
+                };
+                eprintln!("warning: solution {} did not reproduce its stored objectives bit for bit{why}", s.id);
             }
             Resimulated { id: s.id, scored: Some(scored), reproduced, error: None }
         }

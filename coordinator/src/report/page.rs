@@ -126,6 +126,14 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             r1 = w.start_rms[1],
         );
         let _ = writeln!(h, "<p>Outcomes: {}.</p>", escape(&outcomes(&c.solutions)));
+        // Which code and machine the stored bits came from, beside the re-simulations' own.
+        let builds = join(c.runs.iter().map(|r| r.build.as_deref().unwrap_or("not recorded")));
+        let _ = writeln!(
+            h,
+            "<p>Evaluated by: {}. Simulated again here by: {}.</p>",
+            escape(&builds),
+            escape(crate::identity::this_build())
+        );
         if let Some(rule) = held_to_the_start(c) {
             let _ = write!(h, "<p>{}</p>", escape(&rule));
         }
@@ -338,6 +346,7 @@ mod tests {
             iterations: 600,
             timeout_seconds: 600.0,
             improve_on: held.then(|| vec![0.3, 0.1]),
+            build: None,
         };
         let case = |runs| Case {
             name: "p".into(),
