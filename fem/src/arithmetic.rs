@@ -7,7 +7,10 @@
 //! its sum. Measured (session 35, `brachyfit simulate` of `patient2-venezia` under
 //! `qemu-x86_64 -cpu MODEL` against this project's AVX-512 machine): a Haswell model (AVX2,
 //! FMA) gave the same bits after 60 Newton iterations, a Nehalem model (SSE4.2, no FMA)
-//! other bits after 10. A worker that rounds differently would mix its bits into a run and
+//! other bits after 10. glibc does the same: it loads FMA variants of its maths functions
+//! where the CPU has FMA, and under the Nehalem model 7 of the 10 functions the probe below
+//! calls (`ln`, `exp`, `powf`, `sin`, `cos`, `acos`, `atan2`) gave other bits on its 4,096
+//! inputs (session 36). A worker that rounds differently would mix its bits into a run and
 //! break resumption, so an evaluation refuses such a CPU instead.
 //!
 //! The check knows only what was measured. The `fingerprint` is what the coordinator
@@ -15,7 +18,10 @@
 //! C library's mathematical functions that the energy and the parameter scales call, worked
 //! out on the machine at hand. A worker whose fingerprint differs from the coordinator's
 //! (another architecture, another libm, a CPU class not measured here) is refused when it
-//! registers, before it can mix other bits into a run.
+//! registers, before it can mix other bits into a run. Measured (session 36): one
+//! fingerprint on this machine, under QEMU's Haswell, Skylake-Client and EPYC models and
+//! under Debian's glibc 2.36, 2.41 and 2.43; another under the Nehalem model, which the
+//! factorisation alone and the functions alone each tell apart.
 
 use std::sync::{Arc, OnceLock};
 
