@@ -61,8 +61,6 @@ fn auth(token: &str) -> Result<AuthInterceptor> {
 /// Fatal refusals end the worker; anything else is retried after a backoff.
 fn is_fatal(status: &Status) -> bool {
     matches!(status.code(), Code::Unauthenticated | Code::PermissionDenied)
-        || (status.code() == Code::FailedPrecondition
-            && (status.message().contains("version") || status.message().contains("arithmetic")))
 }
 
 /// The current registration and the leases being evaluated, shared with the heartbeat
@@ -163,7 +161,9 @@ async fn session(settings: &Settings, held: &mut Held, in_flight: Arc<Mutex<InFl
         })
         .await
         .map_err(|s| {
-            if is_fatal(&s) {
+            // A failed precondition at registration refuses the worker as built (another
+            // protocol, evaluator build or arithmetic): trying again cannot change it.
+            if is_fatal(&s) || s.code() == Code::FailedPrecondition {
                 SessionEnd::Fatal(anyhow!("registration refused: {}", s.message()))
             } else {
                 SessionEnd::Retry(s.into(), false)
