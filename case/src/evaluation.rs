@@ -48,6 +48,24 @@ pub struct Limits {
     pub threads: usize,
 }
 
+/// Why an evaluation has no result.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Unscored {
+    /// The solver refused the scene or the parameters: the same on any machine.
+    Refused(String),
+    /// The wall clock stopped the solve: a matter of the machine and its load, not of the
+    /// parameters, so the same task on an idle machine may well have a result.
+    WallClock(String),
+}
+
+impl std::fmt::Display for Unscored {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Unscored::Refused(reason) | Unscored::WallClock(reason) => f.write_str(reason),
+        }
+    }
+}
+
 /// A scene bundle with its targets prepared for scoring, evaluated any number of times.
 pub struct Evaluation {
     pub bundle: Bundle,
@@ -130,14 +148,13 @@ impl Evaluation {
         Ok(Evaluation { grid: map.grid.clone(), bundle, dice, surfaces, statics, sweeping })
     }
 
-    /// Simulates and scores `p`; an `Err` is an evaluation with no result (a scene the
-    /// solver refuses, or the wall clock).
-    pub fn evaluate(&self, p: &Params) -> Result<Scored, String> {
+    /// Simulates and scores `p`; an `Err` is an evaluation with no result.
+    pub fn evaluate(&self, p: &Params) -> Result<Scored, Unscored> {
         let b = &self.bundle;
-        let out: Outcome =
-            simulate(&b.scene, &b.padding, p, &self.statics, &self.sweeping).map_err(|e| e.to_string())?;
+        let out: Outcome = simulate(&b.scene, &b.padding, p, &self.statics, &self.sweeping)
+            .map_err(|e| Unscored::Refused(e.to_string()))?;
         if let Status::Timeout { .. } = out.status {
-            return Err(format!("{} (a wall-clock limit, so not a result)", out.status));
+            return Err(Unscored::WallClock(format!("{} (a wall-clock limit, so not a result)", out.status)));
         }
         let simulation_seconds = out.seconds;
         let scoring = Instant::now();
@@ -316,6 +333,10 @@ mod tests {
         assert!(matches!(cut.status, Status::NotConverged { .. }) && (1.0..2.0).contains(&cut.violation), "{cut:?}");
         let cut_again = short.evaluate(&pushed).unwrap();
         assert_eq!(cut_again.objectives().map(f64::to_bits), cut.objectives().map(f64::to_bits));
+        // The wall clock, unlike the budget, is not a result: it says so, apart from a refusal.
+        let hurried = Limits { wall_clock: Duration::ZERO, ..limits(400, 1) };
+        let stopped = Evaluation::new(own_start(), hurried).unwrap().evaluate(&pushed).unwrap_err();
+        assert!(matches!(&stopped, Unscored::WallClock(r) if r.contains("wall-clock")), "{stopped:?}");
     }
 
     #[test]

@@ -55,7 +55,18 @@ pub struct Report {
     pub problem: String,
     /// The evaluator's report beside the objectives (a JSON object), if any.
     pub details: Option<String>,
+    /// With `error`: the evaluation's wall-clock limit stopped it.
+    pub timed_out: bool,
 }
+
+/// How many times a task may be stopped by the wall clock before the stop is recorded as
+/// its result. A stop says more about the machine (paused, overloaded, swapping) than the
+/// parameters, and told to the optimiser it changes the rest of a seeded run; the
+/// iteration budget, not the clock, is what bounds an evaluation reproducibly. On
+/// `patient1-venezia` four evaluations of 16 s were stopped at 600 s by 13 minutes of
+/// SIGSTOP; evaluated again, two of them converged in 16.4 and 13.4 s. Three stops of
+/// one task, though, is an evaluation that will not end on this cluster.
+pub const WALL_CLOCK_STOPS: u32 = 3;
 
 /// The answer to a report.
 #[derive(Clone, Debug, PartialEq)]
@@ -66,6 +77,8 @@ pub enum Verdict {
     Duplicate,
     /// Refused; the task goes out again.
     Rejected(String),
+    /// Stopped by the wall clock: nothing written, the task goes out again.
+    Again(String),
 }
 
 struct Lease {
@@ -92,6 +105,8 @@ struct Run {
     committed: Arc<AtomicU64>,
     /// Attempts handed out per open task.
     attempts: HashMap<u32, u32>,
+    /// Wall-clock stops per open task since the coordinator started.
+    stops: HashMap<u32, u32>,
     /// Evaluation wall times reported by workers, for status.
     seconds: Vec<f64>,
     /// The open generation's feasible objectives so far. The archive takes a generation in
@@ -189,6 +204,7 @@ impl Dispatcher {
                 committed: Arc::new(AtomicU64::new(opt.generation())),
                 opt,
                 attempts: HashMap::new(),
+                stops: HashMap::new(),
                 seconds: Vec::new(),
                 open_front: Vec::new(),
             };
@@ -307,6 +323,7 @@ impl Dispatcher {
                     committed: Arc::new(AtomicU64::new(opt.generation())),
                     opt,
                     attempts: HashMap::new(),
+                    stops: HashMap::new(),
                     seconds: Vec::new(),
                     open_front: Vec::new(),
                 },
@@ -449,8 +466,26 @@ impl Dispatcher {
             self.drop_leases_of(r.run_id, r.generation, r.index);
             return duplicate(self);
         }
+        let mut error = r.error.clone();
+        if let Some(reason) = error.as_mut().filter(|_| r.timed_out) {
+            let run = self.runs.get_mut(&r.run_id).expect("checked above");
+            let stops = run.stops.entry(r.index).or_insert(0);
+            *stops += 1;
+            if *stops < WALL_CLOCK_STOPS {
+                let again = format!(
+                    "stopped by the wall clock ({reason}); handed out again (stop {stops} of {WALL_CLOCK_STOPS})"
+                );
+                warn!(run = r.run_id, generation = r.generation, index = r.index, worker = %r.worker, "{again}");
+                if self.leases.get(&r.lease_id).is_some_and(|l| l.worker == r.worker) {
+                    self.leases.remove(&r.lease_id);
+                }
+                return (Verdict::Again(again), None);
+            }
+            reason.push_str(&format!("; stopped by the wall clock {stops} times"));
+        }
+        let run = &self.runs[&r.run_id];
         let m = run.opt.objectives();
-        let outcome = match &r.error {
+        let outcome = match &error {
             Some(reason) => Outcome::Failed { reason: reason.clone() },
             None => {
                 let problem = if r.objectives.len() != m {
@@ -492,6 +527,7 @@ impl Dispatcher {
         run.open_front.extend(feasible);
         if closed {
             run.attempts.clear();
+            run.stops.clear();
             run.open_front.clear();
             info!(run = r.run_id, generation = r.generation, finished = run.opt.is_finished(), "generation closed");
         }
@@ -503,10 +539,10 @@ impl Dispatcher {
                 generation: r.generation,
                 index: r.index,
                 params,
-                objectives: r.error.is_none().then(|| r.objectives.clone()),
-                violation: r.error.is_none().then_some(r.violation),
-                status: if r.error.is_none() { "ok" } else { "failed" },
-                error: r.error.clone(),
+                objectives: error.is_none().then(|| r.objectives.clone()),
+                violation: error.is_none().then_some(r.violation),
+                status: if error.is_none() { "ok" } else { "failed" },
+                error,
                 worker: r.worker.clone(),
                 attempt,
                 seconds: r.seconds,
@@ -636,6 +672,7 @@ mod tests {
                 seconds: 1.0,
                 problem: t.problem.clone(),
                 details: None,
+                timed_out: false,
             });
             assert_eq!(verdict, Verdict::Accepted);
             done.expect("an accepted result is committed").await.unwrap();
@@ -719,5 +756,59 @@ mod tests {
         set("UPDATE runs SET finished = 1 WHERE id = 1").execute(&mut raw).await.unwrap();
         Dispatcher::load(store.clone(), timeout).await.unwrap();
         assert_eq!(builds(store.runs().await.unwrap()), [Some(other.to_string()), Some(this.to_string())]);
+    }
+
+    /// A task stopped by the wall clock is not told to the optimiser but handed out again;
+    /// only the third stop in a row is recorded, as a failure that says so. Any other
+    /// failure is recorded at once.
+    #[tokio::test]
+    async fn a_wall_clock_stop_hands_the_task_out_again() {
+        let dir = crate::scratch::dir("dispatch-stops");
+        let store = Store::open(&dir.join("runs.db"), true).await.unwrap();
+        let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
+        let mut d = Dispatcher::load(store.clone(), Duration::from_secs(60)).await.unwrap();
+        d.submit_study("s", &spec, &[1], 100).await.unwrap();
+        let problems = [spec.digest()];
+        let stopped = |t: &LeasedTask, timed_out: bool| Report {
+            worker: "w".into(),
+            lease_id: t.lease_id,
+            run_id: t.run_id,
+            generation: t.generation,
+            index: t.index,
+            objectives: Vec::new(),
+            violation: 0.0,
+            error: Some("Timeout after 600 s".into()),
+            seconds: 600.0,
+            problem: t.problem.clone(),
+            details: None,
+            timed_out,
+        };
+        let mut task = d.lease("w", &problems, 1, Instant::now()).remove(0);
+        let first = task.clone();
+        let mut others = Vec::new();
+        for stop in 1..=WALL_CLOCK_STOPS {
+            let (verdict, done) = d.submit(stopped(&task, true));
+            if stop == WALL_CLOCK_STOPS {
+                assert_eq!(verdict, Verdict::Accepted);
+                done.expect("the last stop is recorded").await.unwrap();
+                break;
+            }
+            assert!(matches!(&verdict, Verdict::Again(r) if r.contains(&format!("stop {stop} of 3"))), "{verdict:?}");
+            assert!(done.is_none(), "nothing is written for a stop");
+            assert!(d.runs[&task.run_id].opt.pending().contains(&(task.index as usize)), "nothing told");
+            let (again, rest): (Vec<_>, Vec<_>) =
+                d.lease("w", &problems, 1_000, Instant::now()).into_iter().partition(|t| t.index == first.index);
+            task = again.into_iter().next().expect("the stopped task is free again");
+            assert_eq!((task.params.clone(), task.attempt), (first.params.clone(), stop + 1));
+            others.extend(rest);
+        }
+        let (verdict, done) = d.submit(stopped(&others[0], false));
+        assert_eq!(verdict, Verdict::Accepted, "a failure that is not the clock's is a result");
+        done.unwrap().await.unwrap();
+        let rows = store.evaluations(1, Some(0)).await.unwrap();
+        let error = |i: u32| rows.iter().find(|e| e.index == i).and_then(|e| e.error.clone()).unwrap();
+        assert_eq!(error(first.index), "Timeout after 600 s; stopped by the wall clock 3 times");
+        assert_eq!(error(others[0].index), "Timeout after 600 s");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -197,7 +197,8 @@ struct ProblemArgs {
     /// solve still short of equilibrium then counts as not converged.
     #[arg(long, default_value_t = problem::PLACEMENT_ITERATIONS, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     iterations: usize,
-    /// A placement's wall-clock limit per evaluation (s); an evaluation past it is a failure.
+    /// A placement's wall-clock limit per evaluation (s); a task past it is handed out again,
+    /// and recorded as a failure at its third stop.
     #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
     timeout: f64,
     /// Let a placement's front hold settings that fit an organ worse than the start (the

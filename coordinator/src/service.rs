@@ -163,6 +163,7 @@ impl Work for Shared {
             seconds: r.seconds,
             problem: r.problem,
             details: (!r.details.is_empty()).then_some(r.details),
+            timed_out: r.timed_out,
         };
         let (verdict, durable) = {
             let mut d = self.dispatcher.lock().await;
@@ -179,7 +180,7 @@ impl Work for Shared {
         let reply = match verdict {
             Verdict::Accepted => SubmitReply { accepted: true, reason: String::new() },
             Verdict::Duplicate => SubmitReply { accepted: true, reason: "the task already had a result".into() },
-            Verdict::Rejected(reason) => {
+            Verdict::Rejected(reason) | Verdict::Again(reason) => {
                 self.work_available.notify_waiters();
                 SubmitReply { accepted: false, reason }
             }

@@ -6,5 +6,6 @@ pub mod v1 {
 }
 
 /// Bumped on any incompatible change of the contract; a worker of another version is
-/// refused at registration.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// refused at registration. 2: a wall-clock stop is reported as such (`timed_out`), and
+/// handed out again rather than told to the optimiser.
+pub const PROTOCOL_VERSION: u32 = 2;

@@ -1,7 +1,8 @@
 //! A study whose evaluations run in an external child process speaking JSON lines: here
 //! `brachyfit-worker evaluate` itself, so the front must equal the built-in evaluator's;
-//! and a child that crashes or hangs on some inputs fails those tasks with a reason while
-//! the study completes.
+//! a child that crashes or hangs on some inputs fails those tasks with a reason while the
+//! study completes; and one that hangs only once on an input leaves the run as it would
+//! have been.
 
 use std::time::Duration;
 
@@ -83,7 +84,10 @@ fn a_crashing_or_hanging_child_fails_tasks_not_the_study() {
     // to the reference child.
     let each = "    if req[\"params\"][1] > 0.9:\n        sys.exit(5)\n    if req[\"params\"][2] > 0.95:\n        time.sleep(60)";
     let command = delegating_child(&scratch, "faulty.py", 4, each);
-    submit(&d, &scratch, &definition(command, 4, 0.5), 300);
+    // A restarted child's first answer includes its start (Python, and the reference child
+    // it starts): under load that took more than 0.5 s, three times in a row, so tasks
+    // that never hang were recorded as stopped.
+    submit(&d, &scratch, &definition(command, 4, 1.5), 300);
     let cache = scratch.path("cache");
     let _w: Vec<Worker> = (0..2).map(|i| Worker::start(&d, &cache, &format!("f{i}"))).collect();
     d.wait_finished(Duration::from_secs(240));
@@ -92,8 +96,40 @@ fn a_crashing_or_hanging_child_fails_tasks_not_the_study() {
     assert_eq!(rows.len(), 300);
     let failed: Vec<&&str> = rows.iter().filter(|r| r.contains(",failed,")).collect();
     assert!(failed.iter().any(|r| r.contains("exited")), "a crash is recorded with its reason");
-    assert!(failed.iter().any(|r| r.contains("timed out")), "a hang is recorded with its reason");
+    assert!(
+        failed.iter().any(|r| r.contains("timed out") && r.contains("stopped by the wall clock 3 times")),
+        "a hang is recorded with its reason once it has been handed out three times"
+    );
     assert!(rows.iter().filter(|r| r.contains(",ok,")).count() > 200, "the restarted child keeps serving");
+}
+
+/// A hang is the machine's (here: the first attempt of each task with x3 > 0.9, on
+/// whichever worker), so the task is handed out again, and the run is the one it would
+/// have been without it: no failure recorded, the built-in front bit for bit.
+#[test]
+fn a_task_stopped_by_the_wall_clock_goes_out_again_and_the_run_is_unchanged() {
+    let scratch = Scratch::new("external-stopped");
+    let d = Daemon::start_logged(&scratch.0, 5_000);
+    let marks = scratch.path("marks");
+    std::fs::create_dir(&marks).unwrap();
+    let each = format!(
+        "    import hashlib, os\n    mark = os.path.join({marks:?}, hashlib.sha1(repr(req[\"params\"]).encode()).hexdigest())\n    if req[\"params\"][2] > 0.9 and not os.path.exists(mark):\n        open(mark, \"w\").close()\n        time.sleep(60)",
+        marks = marks.display().to_string()
+    );
+    let command = delegating_child(&scratch, "once.py", 4, &each);
+    // Well above a restarted child's start under load, which is not the hang tested here.
+    submit(&d, &scratch, &definition(command, 4, 2.0), 300);
+    let cache = scratch.path("cache");
+    let _w: Vec<Worker> = (0..2).map(|i| Worker::start(&d, &cache, &format!("o{i}"))).collect();
+    d.wait_finished(Duration::from_secs(240));
+    let stops = std::fs::read_dir(&marks).unwrap().count();
+    assert!(stops > 0, "no task hung: the test tests nothing");
+    let log = d.log_text();
+    assert!(log.contains("handed out again (stop 1 of 3)"), "{log}");
+    let text = d.export("evaluations", &scratch.0);
+    assert!(!text.contains(",failed,"), "a stop was recorded as a result:\n{text}");
+    let front = parse_front(&d.export("front", &scratch.0));
+    assert_eq!(bits(&front), bits(&reference_front(Kind::Zdt1, 4, 300, 3)));
 }
 
 /// Workers that lease several slow tasks at once keep every one of them alive while they

@@ -48,6 +48,7 @@ fn result_for(id: &str, t: &Task, f: [f64; 2]) -> SubmitRequest {
         seconds: 0.0,
         problem: t.problem.clone(),
         details: String::new(),
+        timed_out: false,
     }
 }
 

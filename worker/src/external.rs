@@ -1,9 +1,10 @@
 //! The external-command evaluator: a long-running child process of any language speaking
 //! JSON lines on stdin/stdout (`docs/protocol.md`). One request per line,
 //! `{"id": N, "params": [..]}`; one answer per line, `{"id": N, "objectives": [..],
-//! "violation": V}` or `{"id": N, "error": ".."}`. A child that dies, answers garbage or
-//! hangs past the timeout fails that task with the reason and is started afresh for the
-//! next one.
+//! "violation": V}` or `{"id": N, "error": ".."}`. A child that dies or answers garbage
+//! fails that task with the reason; one that hangs past the timeout has stopped it, which
+//! the coordinator hands out again (`Failure::TimedOut`). Either way the child is started
+//! afresh for the next one.
 
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -13,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 
-use crate::evaluator::{Evaluated, Evaluator};
+use crate::evaluator::{Evaluated, Evaluator, Failure};
 
 pub struct External {
     command: Vec<String>,
@@ -83,7 +84,7 @@ fn stop(mut running: Running) -> String {
 }
 
 impl Evaluator for External {
-    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, String> {
+    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Failure> {
         let mut state = self.state.lock().map_err(|_| "evaluator state poisoned".to_string())?;
         state.next_id += 1;
         let id = state.next_id;
@@ -94,7 +95,7 @@ impl Evaluator for External {
         let request = serde_json::json!({ "id": id, "params": params });
         if writeln!(running.stdin, "{request}").and_then(|_| running.stdin.flush()).is_err() {
             let status = stop(running);
-            return Err(format!("external command died before the request ({status})"));
+            return Err(format!("external command died before the request ({status})").into());
         }
         let deadline = Instant::now() + self.timeout;
         loop {
@@ -105,7 +106,7 @@ impl Evaluator for External {
                         Ok(a) => a,
                         Err(e) => {
                             stop(running);
-                            return Err(format!("external command answered a malformed line ({e}): {line:.200}"));
+                            return Err(format!("external command answered a malformed line ({e}): {line:.200}").into());
                         }
                     };
                     if answer.id != id {
@@ -113,21 +114,24 @@ impl Evaluator for External {
                     }
                     state.child = Some(running);
                     if let Some(error) = answer.error {
-                        return Err(error);
+                        return Err(error.into());
                     }
                     let objectives = answer.objectives.ok_or("answer has neither objectives nor error")?;
                     if objectives.len() != self.objectives {
-                        return Err(format!("expected {} objectives, got {}", self.objectives, objectives.len()));
+                        return Err(format!("expected {} objectives, got {}", self.objectives, objectives.len()).into());
                     }
                     return Ok(Evaluated { objectives, violation: answer.violation.unwrap_or(0.0), details: None });
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     stop(running);
-                    return Err(format!("external command timed out after {:?}; restarted", self.timeout));
+                    return Err(Failure::TimedOut(format!(
+                        "external command timed out after {:?}; restarted",
+                        self.timeout
+                    )));
                 }
                 Err(RecvTimeoutError::Disconnected) => {
                     let status = stop(running);
-                    return Err(format!("external command exited ({status}); restarted"));
+                    return Err(format!("external command exited ({status}); restarted").into());
                 }
             }
         }
@@ -164,19 +168,23 @@ mod tests {
         assert_eq!(e.evaluate(&[0.2]).unwrap().objectives, vec![1.5, 2.5]);
 
         let dies = sh("read -r line; exit 3", 5_000);
-        let err = dies.evaluate(&[0.1]).unwrap_err();
+        let err = dies.evaluate(&[0.1]).unwrap_err().reason().to_string();
         assert!(err.contains("exited") && err.contains('3'), "{err}");
-        assert!(dies.evaluate(&[0.1]).unwrap_err().contains("exited"), "a fresh child is started and fails again");
+        assert!(
+            dies.evaluate(&[0.1]).unwrap_err().reason().contains("exited"),
+            "a fresh child is started and fails again"
+        );
 
         let hangs = sh("read -r line; sleep 30", 200);
         let start = Instant::now();
-        assert!(hangs.evaluate(&[0.1]).unwrap_err().contains("timed out"));
+        // A hang is the wall clock's, told apart from the failures, which are the child's.
+        assert!(matches!(hangs.evaluate(&[0.1]).unwrap_err(), Failure::TimedOut(r) if r.contains("timed out")));
         assert!(start.elapsed() < Duration::from_secs(5));
 
         let garbage = sh("read -r line; echo not-json", 5_000);
-        assert!(garbage.evaluate(&[0.1]).unwrap_err().contains("malformed"));
+        assert!(matches!(garbage.evaluate(&[0.1]).unwrap_err(), Failure::Failed(r) if r.contains("malformed")));
 
         let missing = External::new(vec!["/nonexistent/brachyfit-sim".into()], 2, Duration::from_secs(1));
-        assert!(missing.evaluate(&[0.1]).unwrap_err().contains("starting"));
+        assert!(missing.evaluate(&[0.1]).unwrap_err().reason().contains("starting"));
     }
 }

@@ -2,7 +2,7 @@
 //! the study's ten parameters, scored by `brachyfit_case::evaluation`, with the status, Dice,
 //! RMS distances, iterations and timings reported beside the objectives.
 
-use crate::evaluator::{Evaluated, Evaluator};
+use crate::evaluator::{Evaluated, Evaluator, Failure};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_case::evaluation::{Evaluation, Limits};
 use brachyfit_case::simulate::Params;
@@ -18,7 +18,7 @@ impl Placement {
 }
 
 impl Evaluator for Placement {
-    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, String> {
+    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Failure> {
         let p = Params::from_vector(params)?;
         let s = self.0.evaluate(&p)?;
         let details = serde_json::json!({

@@ -13,7 +13,7 @@ use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Request, Status};
 use tracing::{info, warn};
 
-use crate::evaluator::{self, Evaluator};
+use crate::evaluator::{self, Evaluator, Failure};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_common::problem::{ProblemSpec, is_digest};
 use brachyfit_proto::v1::work_client::WorkClient;
@@ -251,13 +251,14 @@ async fn serve(
             let result = match evaluator {
                 Some(e) => tokio::task::spawn_blocking(move || e.evaluate(&params))
                     .await
-                    .unwrap_or_else(|e| Err(format!("evaluation panicked: {e}"))),
-                None => Err(format!("worker does not hold problem {}", task.problem)),
+                    .unwrap_or_else(|e| Err(Failure::Failed(format!("evaluation panicked: {e}")))),
+                None => Err(Failure::Failed(format!("worker does not hold problem {}", task.problem))),
             };
             let seconds = start.elapsed().as_secs_f64();
+            let timed_out = matches!(result, Err(Failure::TimedOut(_)));
             let (objectives, violation, error, details) = match result {
                 Ok(r) => (r.objectives, r.violation, String::new(), r.details.unwrap_or_default()),
-                Err(reason) => (Vec::new(), 0.0, reason, String::new()),
+                Err(f) => (Vec::new(), 0.0, f.reason().to_string(), String::new()),
             };
             let request = SubmitRequest {
                 worker_id: id.into(),
@@ -271,13 +272,16 @@ async fn serve(
                 seconds,
                 problem: task.problem.clone(),
                 details,
+                timed_out,
             };
             let mut client = client.clone();
             let in_flight = in_flight.clone();
             submits.spawn(async move {
                 let reply = client.submit(request).await?.into_inner();
                 in_flight.lock().expect("in-flight list").leases.retain(|l| *l != task.lease_id);
-                if !reply.accepted {
+                if !reply.accepted && timed_out {
+                    info!(lease = task.lease_id, reason = %reply.reason, "not a result");
+                } else if !reply.accepted {
                     warn!(lease = task.lease_id, reason = %reply.reason, "result refused");
                 }
                 Ok::<(), Status>(())

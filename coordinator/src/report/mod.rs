@@ -311,7 +311,7 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
 /// `built_by`: the build that evaluated the solution's run, where recorded; another build
 /// is the likely reason for other bits, and the warning says so.
 fn resimulate(evaluation: &Evaluation, s: &Solution, built_by: Option<&str>) -> Resimulated {
-    let result = Params::from_vector(&s.params).and_then(|p| evaluation.evaluate(&p));
+    let result = Params::from_vector(&s.params).and_then(|p| evaluation.evaluate(&p).map_err(|e| e.to_string()));
     match result {
         Ok(scored) => {
             let bits = |x: [f64; 2]| x.map(f64::to_bits);
