@@ -26,6 +26,7 @@ use crate::isosurface::{IsoOptions, extract};
 use crate::simulate::{Outcome, Params, Stage, scene_fill, simulate};
 use crate::surface::{TriSurface, outer_wall};
 use crate::voxelize::voxelize;
+use brachyfit_common::outcome::Unscored;
 use brachyfit_fem::statics::StaticOptions;
 use brachyfit_fem::status::Status;
 use brachyfit_fem::sweep::SweepOptions;
@@ -46,24 +47,6 @@ pub struct Limits {
     pub wall_clock: Duration,
     /// Threads for the per-element terms: any number gives the same bits.
     pub threads: usize,
-}
-
-/// Why an evaluation has no result.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Unscored {
-    /// The solver refused the scene or the parameters: the same on any machine.
-    Refused(String),
-    /// The wall clock stopped the solve: a matter of the machine and its load, not of the
-    /// parameters, so the same task on an idle machine may well have a result.
-    WallClock(String),
-}
-
-impl std::fmt::Display for Unscored {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Unscored::Refused(reason) | Unscored::WallClock(reason) => f.write_str(reason),
-        }
-    }
 }
 
 /// A scene bundle with its targets prepared for scoring, evaluated any number of times.
@@ -152,7 +135,7 @@ impl Evaluation {
     pub fn evaluate(&self, p: &Params) -> Result<Scored, Unscored> {
         let b = &self.bundle;
         let out: Outcome = simulate(&b.scene, &b.padding, p, &self.statics, &self.sweeping)
-            .map_err(|e| Unscored::Refused(e.to_string()))?;
+            .map_err(|e| Unscored::Failed(e.to_string()))?;
         if let Status::Timeout { .. } = out.status {
             return Err(Unscored::WallClock(format!("{} (a wall-clock limit, so not a result)", out.status)));
         }

@@ -18,6 +18,43 @@ pub enum Outcome {
     Failed { reason: String },
 }
 
+/// Why an evaluation has no result, as the coordinator must know it. A failure belongs to
+/// the parameters (the solver refused the scene, the child crashed) and is told to the
+/// optimiser. A wall-clock stop belongs to the machine and its load, so the task is handed
+/// out again rather than the run changed by it: the same task on an idle machine may well
+/// have a result.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Unscored {
+    Failed(String),
+    WallClock(String),
+}
+
+impl Unscored {
+    pub fn reason(&self) -> &str {
+        match self {
+            Unscored::Failed(r) | Unscored::WallClock(r) => r,
+        }
+    }
+}
+
+impl std::fmt::Display for Unscored {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.reason())
+    }
+}
+
+impl From<String> for Unscored {
+    fn from(reason: String) -> Self {
+        Unscored::Failed(reason)
+    }
+}
+
+impl From<&str> for Unscored {
+    fn from(reason: &str) -> Self {
+        Unscored::Failed(reason.to_string())
+    }
+}
+
 /// The three classes of the constrained-domination order, best first.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Class {

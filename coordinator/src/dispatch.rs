@@ -476,9 +476,7 @@ impl Dispatcher {
                     "stopped by the wall clock ({reason}); handed out again (stop {stops} of {WALL_CLOCK_STOPS})"
                 );
                 warn!(run = r.run_id, generation = r.generation, index = r.index, worker = %r.worker, "{again}");
-                if self.leases.get(&r.lease_id).is_some_and(|l| l.worker == r.worker) {
-                    self.leases.remove(&r.lease_id);
-                }
+                self.drop_own_lease(&r);
                 return (Verdict::Again(again), None);
             }
             reason.push_str(&format!("; stopped by the wall clock {stops} times"));
@@ -559,12 +557,16 @@ impl Dispatcher {
 
     fn reject(&mut self, r: &Report, reason: String) -> Verdict {
         warn!(run = r.run_id, generation = r.generation, index = r.index, worker = %r.worker, %reason, "result rejected");
-        // Only the reporting worker's own lease is dropped: a stray report must not cancel
-        // somebody else's work.
+        self.drop_own_lease(r);
+        Verdict::Rejected(reason)
+    }
+
+    /// Only the reporting worker's own lease is dropped: a stray report must not cancel
+    /// somebody else's work.
+    fn drop_own_lease(&mut self, r: &Report) {
         if self.leases.get(&r.lease_id).is_some_and(|l| l.worker == r.worker) {
             self.leases.remove(&r.lease_id);
         }
-        Verdict::Rejected(reason)
     }
 
     fn drop_leases_of(&mut self, run: i64, generation: u64, index: u32) {

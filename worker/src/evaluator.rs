@@ -6,8 +6,8 @@ use std::time::Duration;
 use crate::external::External;
 use crate::placement::Placement;
 use brachyfit_case::bundle::Bundle;
-use brachyfit_case::evaluation::Unscored;
 use brachyfit_common::benchmark::Benchmark;
+use brachyfit_common::outcome::Unscored;
 use brachyfit_common::problem::{ProblemError, ProblemSpec};
 
 /// A successful evaluation: objectives (minimised) and constraint violation (0 = feasible).
@@ -19,53 +19,15 @@ pub struct Evaluated {
     pub details: Option<String>,
 }
 
-/// Why an evaluation has no result, as the coordinator must know it: a failure is a
-/// property of the parameters and is told to the optimiser; a wall-clock stop is one of the
-/// machine and its load, so the task is handed out again rather than the run changed by it.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Failure {
-    Failed(String),
-    TimedOut(String),
-}
-
-impl Failure {
-    pub fn reason(&self) -> &str {
-        match self {
-            Failure::Failed(r) | Failure::TimedOut(r) => r,
-        }
-    }
-}
-
-impl From<String> for Failure {
-    fn from(reason: String) -> Self {
-        Failure::Failed(reason)
-    }
-}
-
-impl From<&str> for Failure {
-    fn from(reason: &str) -> Self {
-        Failure::Failed(reason.to_string())
-    }
-}
-
-impl From<Unscored> for Failure {
-    fn from(u: Unscored) -> Self {
-        match u {
-            Unscored::Refused(r) => Failure::Failed(r),
-            Unscored::WallClock(r) => Failure::TimedOut(r),
-        }
-    }
-}
-
 pub trait Evaluator: Send + Sync {
     /// Evaluates one vector.
-    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Failure>;
+    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Unscored>;
 }
 
 struct BenchmarkEvaluator(Benchmark);
 
 impl Evaluator for BenchmarkEvaluator {
-    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Failure> {
+    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Unscored> {
         self.0.space().validate(params).map_err(|e| e.to_string())?;
         let f = self.0.evaluate(params).map_err(|e| e.to_string())?;
         Ok(Evaluated { objectives: f.to_vec(), violation: 0.0, details: None })
@@ -110,6 +72,6 @@ mod tests {
             e.evaluate(&[0.25, 0.0, 0.0]).unwrap(),
             Evaluated { objectives: vec![0.25, 0.5], violation: 0.0, details: None }
         );
-        assert!(matches!(e.evaluate(&[0.25]).unwrap_err(), Failure::Failed(r) if r.contains("3 parameters")));
+        assert!(matches!(e.evaluate(&[0.25]).unwrap_err(), Unscored::Failed(r) if r.contains("3 parameters")));
     }
 }

@@ -3,7 +3,7 @@
 //! `{"id": N, "params": [..]}`; one answer per line, `{"id": N, "objectives": [..],
 //! "violation": V}` or `{"id": N, "error": ".."}`. A child that dies or answers garbage
 //! fails that task with the reason; one that hangs past the timeout has stopped it, which
-//! the coordinator hands out again (`Failure::TimedOut`). Either way the child is started
+//! the coordinator hands out again (`Unscored::WallClock`). Either way the child is started
 //! afresh for the next one.
 
 use std::io::{BufRead, BufReader, Write};
@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 
-use crate::evaluator::{Evaluated, Evaluator, Failure};
+use crate::evaluator::{Evaluated, Evaluator};
+use brachyfit_common::outcome::Unscored;
 
 pub struct External {
     command: Vec<String>,
@@ -84,7 +85,7 @@ fn stop(mut running: Running) -> String {
 }
 
 impl Evaluator for External {
-    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Failure> {
+    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Unscored> {
         let mut state = self.state.lock().map_err(|_| "evaluator state poisoned".to_string())?;
         state.next_id += 1;
         let id = state.next_id;
@@ -124,7 +125,7 @@ impl Evaluator for External {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     stop(running);
-                    return Err(Failure::TimedOut(format!(
+                    return Err(Unscored::WallClock(format!(
                         "external command timed out after {:?}; restarted",
                         self.timeout
                     )));
@@ -178,11 +179,11 @@ mod tests {
         let hangs = sh("read -r line; sleep 30", 200);
         let start = Instant::now();
         // A hang is the wall clock's, told apart from the failures, which are the child's.
-        assert!(matches!(hangs.evaluate(&[0.1]).unwrap_err(), Failure::TimedOut(r) if r.contains("timed out")));
+        assert!(matches!(hangs.evaluate(&[0.1]).unwrap_err(), Unscored::WallClock(r) if r.contains("timed out")));
         assert!(start.elapsed() < Duration::from_secs(5));
 
         let garbage = sh("read -r line; echo not-json", 5_000);
-        assert!(matches!(garbage.evaluate(&[0.1]).unwrap_err(), Failure::Failed(r) if r.contains("malformed")));
+        assert!(matches!(garbage.evaluate(&[0.1]).unwrap_err(), Unscored::Failed(r) if r.contains("malformed")));
 
         let missing = External::new(vec!["/nonexistent/brachyfit-sim".into()], 2, Duration::from_secs(1));
         assert!(missing.evaluate(&[0.1]).unwrap_err().reason().contains("starting"));

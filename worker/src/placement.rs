@@ -2,10 +2,11 @@
 //! the study's ten parameters, scored by `brachyfit_case::evaluation`, with the status, Dice,
 //! RMS distances, iterations and timings reported beside the objectives.
 
-use crate::evaluator::{Evaluated, Evaluator, Failure};
+use crate::evaluator::{Evaluated, Evaluator};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_case::evaluation::{Evaluation, Limits};
 use brachyfit_case::simulate::Params;
+use brachyfit_common::outcome::Unscored;
 
 pub struct Placement(Evaluation);
 
@@ -18,7 +19,7 @@ impl Placement {
 }
 
 impl Evaluator for Placement {
-    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Failure> {
+    fn evaluate(&self, params: &[f64]) -> Result<Evaluated, Unscored> {
         let p = Params::from_vector(params)?;
         let s = self.0.evaluate(&p)?;
         let details = serde_json::json!({

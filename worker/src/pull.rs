@@ -13,8 +13,9 @@ use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Request, Status};
 use tracing::{info, warn};
 
-use crate::evaluator::{self, Evaluator, Failure};
+use crate::evaluator::{self, Evaluator};
 use brachyfit_case::bundle::Bundle;
+use brachyfit_common::outcome::Unscored;
 use brachyfit_common::problem::{ProblemSpec, is_digest};
 use brachyfit_proto::v1::work_client::WorkClient;
 use brachyfit_proto::v1::*;
@@ -251,14 +252,13 @@ async fn serve(
             let result = match evaluator {
                 Some(e) => tokio::task::spawn_blocking(move || e.evaluate(&params))
                     .await
-                    .unwrap_or_else(|e| Err(Failure::Failed(format!("evaluation panicked: {e}")))),
-                None => Err(Failure::Failed(format!("worker does not hold problem {}", task.problem))),
+                    .unwrap_or_else(|e| Err(Unscored::Failed(format!("evaluation panicked: {e}")))),
+                None => Err(Unscored::Failed(format!("worker does not hold problem {}", task.problem))),
             };
             let seconds = start.elapsed().as_secs_f64();
-            let timed_out = matches!(result, Err(Failure::TimedOut(_)));
-            let (objectives, violation, error, details) = match result {
-                Ok(r) => (r.objectives, r.violation, String::new(), r.details.unwrap_or_default()),
-                Err(f) => (Vec::new(), 0.0, f.reason().to_string(), String::new()),
+            let (objectives, violation, error, details, timed_out) = match result {
+                Ok(r) => (r.objectives, r.violation, String::new(), r.details.unwrap_or_default(), false),
+                Err(u) => (Vec::new(), 0.0, u.reason().to_string(), String::new(), matches!(u, Unscored::WallClock(_))),
             };
             let request = SubmitRequest {
                 worker_id: id.into(),
