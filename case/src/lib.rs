@@ -39,3 +39,43 @@ pub mod surface_file;
 pub mod transform;
 pub mod voxelize;
 pub mod vtu;
+
+/// The build scripts' source digest, tested here since a build script has no tests.
+#[cfg(test)]
+#[allow(dead_code)]
+mod source_digest {
+    include!("../source_digest.rs");
+
+    fn of(text: &str) -> u64 {
+        file_digest(Path::new("x.rs"), text.as_bytes())
+    }
+
+    #[test]
+    fn comments_and_layout_are_the_same_build_and_tokens_are_not() {
+        let code = "/// Sums.\nfn f(a: f64, b: f64) -> f64 {\n    a + b * 0.5 // the half\n}\n";
+        let same = [
+            "//! A module.\n\n/// Sums,\n/// in order.\nfn f(a: f64, b: f64) -> f64 {\n    /* why */ a + b * 0.5\n}",
+            "fn f(a:f64,b:f64)->f64{a+b*0.5}",
+            "#[doc = \"Sums.\"]\nfn f(a: f64, b: f64) -> f64 { a + b * 0.5 }",
+        ];
+        for text in same {
+            assert_eq!(of(code), of(text), "{text}");
+        }
+        let other = [
+            "fn f(a: f64, b: f64) -> f64 { b * 0.5 + a }",
+            "fn f(a: f64, b: f64) -> f64 { a + b * 0.50 }",
+            "fn f(a: f64, b: f64) -> f64 { (a + b) * 0.5 }",
+            "#[inline] fn f(a: f64, b: f64) -> f64 { a + b * 0.5 }",
+            "fn f(a: f64, b: f64) -> f64 { a + b * 0.5 ; }",
+        ];
+        for text in other {
+            assert_ne!(of(code), of(text), "{text}");
+        }
+        // Spacing tells a logical and from a bitwise and of a reference.
+        assert_ne!(of("fn g(a: bool, b: bool) -> bool { a && b }"), of("fn g(a: bool, b: bool) -> bool { a & &b }"));
+        // A string's contents are tokens, comment-like or not.
+        assert_ne!(of(r#"const S: &str = "// a";"#), of(r#"const S: &str = "// b";"#));
+        // Files that are not Rust count by their bytes.
+        assert_ne!(file_digest(Path::new("Cargo.lock"), b"a\n"), file_digest(Path::new("Cargo.lock"), b"a \n"));
+    }
+}
