@@ -24,6 +24,13 @@ pub enum ProblemSpec {
         objectives: usize,
         /// Seconds one evaluation may take before the child is killed and restarted.
         timeout_seconds: f64,
+        /// Seconds a freshly started child may take beyond `timeout_seconds` for its first
+        /// answer, which includes its own start (an interpreter's imports, another
+        /// simulator's licence check). Absent, `timeout_seconds` again: a restarted child
+        /// then gets twice the limit once. Absent in definitions written before it existed,
+        /// whose digests it keeps.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        startup_seconds: Option<f64>,
     },
     /// An applicator placement: the scene bundle with this digest (`docs/scene.md`),
     /// simulated under the study's ten parameters (`placement`) and scored by Dice.
@@ -38,8 +45,8 @@ pub enum ProblemSpec {
         /// iteration on every machine, so that results stay bit-identical.
         iterations: usize,
         /// Seconds one evaluation may take on a worker: a safety net for a stalled machine.
-        /// An evaluation stopped by it is a failure, not a result, since where it stops
-        /// depends on the machine.
+        /// Where it stops depends on the machine, so a stop is not a result: the task is
+        /// handed out again, and only its third stop is recorded, as a failure.
         timeout_seconds: f64,
         /// The start state's objectives (`1 - Dice` of each organ after the applicator's
         /// insertion, before any calibration), where the run asks for settings that fit
@@ -104,7 +111,7 @@ impl ProblemSpec {
     pub fn space(&self) -> Result<ParamSpace, ProblemError> {
         match self {
             ProblemSpec::Benchmark { problem, dims } => Ok(Benchmark::new(*problem, *dims)?.space()),
-            ProblemSpec::External { command, params, objectives, timeout_seconds } => {
+            ProblemSpec::External { command, params, objectives, timeout_seconds, startup_seconds } => {
                 if command.is_empty() || command[0].is_empty() {
                     return Err(ProblemError::External("`command` must name a program".into()));
                 }
@@ -114,6 +121,11 @@ impl ProblemSpec {
                 if !(timeout_seconds.is_finite() && *timeout_seconds > 0.0) {
                     return Err(ProblemError::External(format!(
                         "`timeout_seconds` must be positive, got {timeout_seconds}"
+                    )));
+                }
+                if let Some(startup) = startup_seconds.filter(|s| !(s.is_finite() && *s >= 0.0)) {
+                    return Err(ProblemError::External(format!(
+                        "`startup_seconds` must be zero or more, got {startup}"
                     )));
                 }
                 Ok(ParamSpace::new(params.clone())?)
@@ -219,8 +231,21 @@ mod tests {
             )
         };
         assert!(ProblemSpec::from_json(external(r#""sim""#, 2, 10.0).as_bytes()).is_ok());
-        for bad in [external("", 2, 10.0), external(r#""sim""#, 1, 10.0), external(r#""sim""#, 2, 0.0)] {
-            assert!(ProblemSpec::from_json(bad.as_bytes()).is_err(), "{bad}");
+        let with_startup = |startup: &str| {
+            let mut spec = external(r#""sim""#, 2, 10.0);
+            spec.pop();
+            format!(r#"{spec},"startup_seconds":{startup}}}"#)
+        };
+        let canonical = |text: String| {
+            String::from_utf8(ProblemSpec::from_json(text.as_bytes()).unwrap().canonical_bytes()).unwrap()
+        };
+        assert!(canonical(with_startup("30.0")).ends_with(r#","startup_seconds":30.0}"#), "kept where given");
+        assert!(!canonical(external(r#""sim""#, 2, 10.0)).contains("startup"), "absent where not, as before");
+        for bad in
+            [external("", 2, 10.0), external(r#""sim""#, 1, 10.0), external(r#""sim""#, 2, 0.0), with_startup("-1.0")]
+        {
+            let e = ProblemSpec::from_json(bad.as_bytes()).unwrap_err();
+            assert!(e.to_string().starts_with("external problem: "), "{bad}: {e}");
         }
     }
 

@@ -47,8 +47,13 @@ mod tests {
             improve_on: None,
         };
         assert_eq!(reference(&placement), Some(DICE_REFERENCE));
-        let external =
-            ProblemSpec::External { command: vec!["sim".into()], params: vec![], objectives: 2, timeout_seconds: 1.0 };
+        let external = ProblemSpec::External {
+            command: vec!["sim".into()],
+            params: vec![],
+            objectives: 2,
+            timeout_seconds: 1.0,
+            startup_seconds: None,
+        };
         assert_eq!(reference(&external), None);
     }
 

@@ -53,9 +53,11 @@ pub fn for_problem(
             Ok(Box::new(Placement::new(bundle, limits).map_err(ProblemError::Placement)?))
         }
         ProblemSpec::Benchmark { problem, dims } => Ok(Box::new(BenchmarkEvaluator(Benchmark::new(*problem, *dims)?))),
-        ProblemSpec::External { command, objectives, timeout_seconds, .. } => {
+        ProblemSpec::External { command, objectives, timeout_seconds, startup_seconds, .. } => {
             spec.space()?;
-            Ok(Box::new(External::new(command.clone(), *objectives, Duration::from_secs_f64(*timeout_seconds))))
+            let timeout = Duration::from_secs_f64(*timeout_seconds);
+            let startup = startup_seconds.map_or(timeout, Duration::from_secs_f64);
+            Ok(Box::new(External::new(command.clone(), *objectives, timeout, startup)))
         }
     }
 }

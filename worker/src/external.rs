@@ -21,6 +21,8 @@ pub struct External {
     command: Vec<String>,
     objectives: usize,
     timeout: Duration,
+    /// Allowed beyond `timeout` for a fresh child's first answer.
+    startup: Duration,
     state: Mutex<State>,
 }
 
@@ -34,6 +36,8 @@ struct Running {
     child: Child,
     stdin: ChildStdin,
     lines: Receiver<String>,
+    /// No answer yet: the next one includes the child's start.
+    fresh: bool,
 }
 
 #[derive(Deserialize)]
@@ -48,8 +52,8 @@ struct Answer {
 }
 
 impl External {
-    pub fn new(command: Vec<String>, objectives: usize, timeout: Duration) -> Self {
-        Self { command, objectives, timeout, state: Mutex::new(State::default()) }
+    pub fn new(command: Vec<String>, objectives: usize, timeout: Duration, startup: Duration) -> Self {
+        Self { command, objectives, timeout, startup, state: Mutex::new(State::default()) }
     }
 
     fn spawn(&self) -> Result<Running, String> {
@@ -72,7 +76,7 @@ impl External {
                 }
             }
         });
-        Ok(Running { child, stdin, lines })
+        Ok(Running { child, stdin, lines, fresh: true })
     }
 }
 
@@ -98,7 +102,8 @@ impl Evaluator for External {
             let status = stop(running);
             return Err(format!("external command died before the request ({status})").into());
         }
-        let deadline = Instant::now() + self.timeout;
+        let limit = if running.fresh { self.timeout + self.startup } else { self.timeout };
+        let deadline = Instant::now() + limit;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             match running.lines.recv_timeout(left) {
@@ -113,6 +118,7 @@ impl Evaluator for External {
                     if answer.id != id {
                         continue; // a stale answer to a request that timed out earlier
                     }
+                    running.fresh = false;
                     state.child = Some(running);
                     if let Some(error) = answer.error {
                         return Err(error.into());
@@ -125,10 +131,7 @@ impl Evaluator for External {
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     stop(running);
-                    return Err(Unscored::WallClock(format!(
-                        "external command timed out after {:?}; restarted",
-                        self.timeout
-                    )));
+                    return Err(Unscored::WallClock(format!("external command timed out after {limit:?}; restarted")));
                 }
                 Err(RecvTimeoutError::Disconnected) => {
                     let status = stop(running);
@@ -154,7 +157,12 @@ mod tests {
     use super::*;
 
     fn sh(script: &str, timeout_ms: u64) -> External {
-        External::new(vec!["sh".into(), "-c".into(), script.into()], 2, Duration::from_millis(timeout_ms))
+        sh_starting(script, timeout_ms, 0)
+    }
+
+    fn sh_starting(script: &str, timeout_ms: u64, startup_ms: u64) -> External {
+        let command = vec!["sh".into(), "-c".into(), script.into()];
+        External::new(command, 2, Duration::from_millis(timeout_ms), Duration::from_millis(startup_ms))
     }
 
     #[test]
@@ -185,7 +193,27 @@ mod tests {
         let garbage = sh("read -r line; echo not-json", 5_000);
         assert!(matches!(garbage.evaluate(&[0.1]).unwrap_err(), Unscored::Failed(r) if r.contains("malformed")));
 
-        let missing = External::new(vec!["/nonexistent/brachyfit-sim".into()], 2, Duration::from_secs(1));
+        let missing =
+            External::new(vec!["/nonexistent/brachyfit-sim".into()], 2, Duration::from_secs(1), Duration::ZERO);
         assert!(missing.evaluate(&[0.1]).unwrap_err().reason().contains("starting"));
+    }
+
+    /// A child that takes longer to start than the limit is not stopped for it when the
+    /// start-up allowance covers it; its later answers get the limit alone.
+    #[test]
+    fn a_fresh_childs_first_answer_is_allowed_its_start() {
+        let echo = r#"while read -r line; do id=$(echo "$line" | sed 's/.*"id":\([0-9]*\).*/\1/'); echo "{\"id\":$id,\"objectives\":[1.0,2.0]}"; done"#;
+        let slow_start = format!("sleep 0.6; {echo}");
+        let stopped = sh_starting(&slow_start, 300, 0);
+        assert!(matches!(stopped.evaluate(&[0.1]).unwrap_err(), Unscored::WallClock(_)), "no allowance: stopped");
+        let allowed = sh_starting(&slow_start, 300, 3_000);
+        assert_eq!(allowed.evaluate(&[0.1]).unwrap().objectives, vec![1.0, 2.0]);
+        assert_eq!(allowed.evaluate(&[0.2]).unwrap().objectives, vec![1.0, 2.0]);
+        let hangs_second =
+            sh_starting(r#"read -r line; echo '{"id":1,"objectives":[1.0,2.0]}'; read -r line; sleep 30"#, 300, 3_000);
+        assert_eq!(hangs_second.evaluate(&[0.1]).unwrap().objectives, vec![1.0, 2.0]);
+        let start = Instant::now();
+        assert!(matches!(hangs_second.evaluate(&[0.2]).unwrap_err(), Unscored::WallClock(r) if r.contains("300ms")));
+        assert!(start.elapsed() < Duration::from_secs(2), "the second answer has the limit alone");
     }
 }
