@@ -2,6 +2,8 @@
 //! a single transaction, so one fsync covers many results. Every result is acknowledged to
 //! its worker only after the transaction holding it has committed; a run's next
 //! generation is released for leasing only after the state that opens it has committed.
+//! A wall-clock stop is written the same way, ahead of any later result of its task, and
+//! acknowledged only once durable, so a restart counts it.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -9,12 +11,16 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use tokio::sync::{Notify, mpsc, oneshot};
 use tracing::error;
 
-use crate::store::{Pending, Store};
+use crate::store::{Pending, Stop, Store};
 
 enum Job {
     Record {
         pending: Box<Pending>,
         committed: Arc<AtomicU64>,
+        done: oneshot::Sender<()>,
+    },
+    Stop {
+        stop: Stop,
         done: oneshot::Sender<()>,
     },
     /// Completes once everything queued before it has committed.
@@ -43,15 +49,17 @@ impl Committer {
                         Err(_) => break,
                     }
                 }
-                let batch: Vec<Pending> = jobs
-                    .iter()
-                    .filter_map(|j| match j {
-                        Job::Record { pending, .. } => Some((**pending).clone()),
-                        Job::Barrier(_) => None,
-                    })
-                    .collect();
-                if !batch.is_empty()
-                    && let Err(e) = store.record_batch(&batch).await
+                let mut stops = Vec::new();
+                let mut batch = Vec::new();
+                for job in &jobs {
+                    match job {
+                        Job::Record { pending, .. } => batch.push((**pending).clone()),
+                        Job::Stop { stop, .. } => stops.push(stop.clone()),
+                        Job::Barrier(_) => {}
+                    }
+                }
+                if !(batch.is_empty() && stops.is_empty())
+                    && let Err(e) = store.record_batch(&stops, &batch).await
                 {
                     // The optimisers are now ahead of the store: stop at once; a restart
                     // resumes from what was committed.
@@ -68,7 +76,7 @@ impl Committer {
                             }
                             let _ = done.send(());
                         }
-                        Job::Barrier(done) => {
+                        Job::Stop { done, .. } | Job::Barrier(done) => {
                             let _ = done.send(());
                         }
                     }
@@ -85,6 +93,16 @@ impl Committer {
     pub fn record(&self, pending: Pending, committed: Arc<AtomicU64>) -> oneshot::Receiver<()> {
         let (done, rx) = oneshot::channel();
         if self.tx.send(Job::Record { pending: Box::new(pending), committed, done }).is_err() {
+            error!("the commit task is gone, stopping");
+            std::process::exit(70);
+        }
+        rx
+    }
+
+    /// Queues a wall-clock stop; the receiver completes when it is durable.
+    pub fn stop(&self, stop: Stop) -> oneshot::Receiver<()> {
+        let (done, rx) = oneshot::channel();
+        if self.tx.send(Job::Stop { stop, done }).is_err() {
             error!("the commit task is gone, stopping");
             std::process::exit(70);
         }

@@ -167,12 +167,22 @@ pub async fn status(remote: &Remote<'_>) -> Result<StatusReply> {
 
 pub fn print_status(s: &StatusReply) {
     println!(
-        "{:>5} {:>5} {:>6} {:>5} {:>12} {:>8} {:>12} {:>8} {:>10} {:>21}",
-        "run", "study", "seed", "gen", "evaluations", "archive", "hypervolume", "done", "s/eval", "10%-90% s/eval"
+        "{:>5} {:>5} {:>6} {:>5} {:>12} {:>8} {:>12} {:>8} {:>10} {:>21} {:>6}",
+        "run",
+        "study",
+        "seed",
+        "gen",
+        "evaluations",
+        "archive",
+        "hypervolume",
+        "done",
+        "s/eval",
+        "10%-90% s/eval",
+        "stops"
     );
     for r in &s.runs {
         println!(
-            "{:>5} {:>5} {:>6} {:>5} {:>5}/{:<6} {:>8} {:>12} {:>8} {:>10.2e} {:>10.2e}-{:<10.2e}",
+            "{:>5} {:>5} {:>6} {:>5} {:>5}/{:<6} {:>8} {:>12} {:>8} {:>10.2e} {:>10.2e}-{:<10.2e} {:>6}",
             r.run_id,
             r.study_id,
             r.seed,
@@ -184,7 +194,8 @@ pub fn print_status(s: &StatusReply) {
             r.finished,
             r.seconds_per_evaluation_median,
             r.seconds_per_evaluation_p10,
-            r.seconds_per_evaluation_p90
+            r.seconds_per_evaluation_p90,
+            r.wall_clock_stops
         );
     }
     println!("workers {} live leases {}", s.workers, s.live_leases);

@@ -23,7 +23,7 @@ use crate::commit::Committer;
 use crate::identity;
 use crate::optimizer::{Config, Mamalgam};
 use crate::quality;
-use crate::store::{Evaluation, Pending, Store};
+use crate::store::{Evaluation, Pending, Stop, Store};
 use brachyfit_common::outcome::{Class, Outcome};
 use brachyfit_common::problem::ProblemSpec;
 
@@ -105,9 +105,11 @@ struct Run {
     committed: Arc<AtomicU64>,
     /// Attempts handed out per open task.
     attempts: HashMap<u32, u32>,
-    /// Wall-clock stops per open task since the coordinator started.
+    /// Wall-clock stops per open task, as stored.
     stops: HashMap<u32, u32>,
-    /// Evaluation wall times reported by workers, for status.
+    /// Wall-clock stops of the whole run, for status.
+    stopped: u64,
+    /// Every evaluation's wall time, for status.
     seconds: Vec<f64>,
     /// The open generation's feasible objectives so far. The archive takes a generation in
     /// only when it closes, up to an hour of a placement run, so status measures these too.
@@ -139,6 +141,8 @@ pub struct RunSummary {
     /// The 10th and 90th percentiles of the evaluation times: their spread.
     pub seconds_p10: f64,
     pub seconds_p90: f64,
+    /// Wall-clock stops of the run's tasks, each handed out again or, at the last, recorded.
+    pub stops: u64,
 }
 
 pub struct Dispatcher {
@@ -194,6 +198,7 @@ impl Dispatcher {
             let opt = store.latest_state(row.id).await?;
             let open = opt.generation();
             let recorded = store.evaluations(row.id, Some(open)).await?;
+            let stops = store.stops(row.id, None).await?;
             let mut run = Run {
                 study_id: row.study_id,
                 seed: row.seed,
@@ -204,8 +209,9 @@ impl Dispatcher {
                 committed: Arc::new(AtomicU64::new(opt.generation())),
                 opt,
                 attempts: HashMap::new(),
-                stops: HashMap::new(),
-                seconds: Vec::new(),
+                stops: stops.iter().filter(|s| s.0 == open).map(|&(_, index, n)| (index, n)).collect(),
+                stopped: stops.iter().map(|s| u64::from(s.2)).sum(),
+                seconds: store.seconds(row.id).await?,
                 open_front: Vec::new(),
             };
             for e in &recorded {
@@ -217,7 +223,6 @@ impl Dispatcher {
                     .tell(e.index as usize, outcome)
                     .with_context(|| format!("run {}: replaying results", row.id))?;
                 run.open_front.extend(feasible);
-                run.seconds.push(e.seconds);
             }
             if !recorded.is_empty() {
                 info!(run = row.id, generation = open, replayed = recorded.len(), "resumed open generation");
@@ -324,6 +329,7 @@ impl Dispatcher {
                     opt,
                     attempts: HashMap::new(),
                     stops: HashMap::new(),
+                    stopped: 0,
                     seconds: Vec::new(),
                     open_front: Vec::new(),
                 },
@@ -471,15 +477,28 @@ impl Dispatcher {
             let run = self.runs.get_mut(&r.run_id).expect("checked above");
             let stops = run.stops.entry(r.index).or_insert(0);
             *stops += 1;
-            if *stops < WALL_CLOCK_STOPS {
+            let stop = *stops;
+            run.stopped += 1;
+            // Committed ahead of any later result of the task, and acknowledged once durable,
+            // so that a restart counts it.
+            let recorded = self.committer.stop(Stop {
+                run_id: r.run_id,
+                generation: r.generation,
+                index: r.index,
+                stop,
+                worker: r.worker.clone(),
+                seconds: r.seconds,
+                reason: reason.clone(),
+            });
+            if stop < WALL_CLOCK_STOPS {
                 let again = format!(
-                    "stopped by the wall clock ({reason}); handed out again (stop {stops} of {WALL_CLOCK_STOPS})"
+                    "stopped by the wall clock ({reason}); handed out again (stop {stop} of {WALL_CLOCK_STOPS})"
                 );
                 warn!(run = r.run_id, generation = r.generation, index = r.index, worker = %r.worker, "{again}");
                 self.drop_own_lease(&r);
-                return (Verdict::Again(again), None);
+                return (Verdict::Again(again), Some(recorded));
             }
-            reason.push_str(&format!("; stopped by the wall clock {stops} times"));
+            reason.push_str(&format!("; stopped by the wall clock {stop} times"));
         }
         let run = &self.runs[&r.run_id];
         let m = run.opt.objectives();
@@ -612,6 +631,7 @@ impl Dispatcher {
                     seconds_median: percentile(&s, 0.5),
                     seconds_p10: percentile(&s, 0.1),
                     seconds_p90: percentile(&s, 0.9),
+                    stops: r.stopped,
                 }
             })
             .collect()
@@ -761,8 +781,9 @@ mod tests {
     }
 
     /// A task stopped by the wall clock is not told to the optimiser but handed out again;
-    /// only the third stop in a row is recorded, as a failure that says so. Any other
-    /// failure is recorded at once.
+    /// only its third stop is recorded, as a failure that says so. Any other
+    /// failure is recorded at once. Stops are stored, so a restart between them changes
+    /// nothing.
     #[tokio::test]
     async fn a_wall_clock_stop_hands_the_task_out_again() {
         let dir = crate::scratch::dir("dispatch-stops");
@@ -790,18 +811,26 @@ mod tests {
         let mut others = Vec::new();
         for stop in 1..=WALL_CLOCK_STOPS {
             let (verdict, done) = d.submit(stopped(&task, true));
+            done.expect("every stop is written").await.unwrap();
+            assert_eq!(store.stops(1, None).await.unwrap(), vec![(0, first.index, stop)]);
+            assert_eq!(d.summaries()[0].stops, u64::from(stop));
             if stop == WALL_CLOCK_STOPS {
                 assert_eq!(verdict, Verdict::Accepted);
-                done.expect("the last stop is recorded").await.unwrap();
                 break;
             }
             assert!(matches!(&verdict, Verdict::Again(r) if r.contains(&format!("stop {stop} of 3"))), "{verdict:?}");
-            assert!(done.is_none(), "nothing is written for a stop");
+            assert!(store.evaluations(1, None).await.unwrap().is_empty(), "a stop is not a result");
             assert!(d.runs[&task.run_id].opt.pending().contains(&(task.index as usize)), "nothing told");
+            if stop == 1 {
+                // A restarted coordinator counts the stops stored before it.
+                drop(d);
+                d = Dispatcher::load(store.clone(), Duration::from_secs(60)).await.unwrap();
+                assert_eq!(d.summaries()[0].stops, 1);
+            }
             let (again, rest): (Vec<_>, Vec<_>) =
                 d.lease("w", &problems, 1_000, Instant::now()).into_iter().partition(|t| t.index == first.index);
             task = again.into_iter().next().expect("the stopped task is free again");
-            assert_eq!((task.params.clone(), task.attempt), (first.params.clone(), stop + 1));
+            assert_eq!(task.params, first.params);
             others.extend(rest);
         }
         let (verdict, done) = d.submit(stopped(&others[0], false));

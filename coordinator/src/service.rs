@@ -305,6 +305,7 @@ impl Admin for Shared {
                 seconds_per_evaluation_median: s.seconds_median,
                 seconds_per_evaluation_p10: s.seconds_p10,
                 seconds_per_evaluation_p90: s.seconds_p90,
+                wall_clock_stops: s.stops,
             })
             .collect();
         Ok(Response::new(StatusReply { runs, live_leases: d.live_leases() as u32, workers: d.workers() as u32 }))

@@ -39,6 +39,19 @@ pub struct Evaluation {
     pub details: Option<String>,
 }
 
+/// A wall-clock stop of a task, as recorded: not a result (`dispatch::WALL_CLOCK_STOPS`).
+#[derive(Clone, Debug)]
+pub struct Stop {
+    pub run_id: i64,
+    pub generation: u64,
+    pub index: u32,
+    /// 1 for the task's first stop.
+    pub stop: u32,
+    pub worker: String,
+    pub seconds: f64,
+    pub reason: String,
+}
+
 /// A result waiting to be committed, with the state it completes, if any.
 #[derive(Clone, Debug)]
 pub struct Pending {
@@ -264,11 +277,52 @@ impl Store {
             .collect()
     }
 
-    /// Records accepted results and, for each that closed its generation, the optimiser
-    /// state of the next one (generation number and JSON), all in one transaction: one
-    /// fsync for the whole batch. A result whose task already has one writes nothing.
-    pub async fn record_batch(&self, batch: &[Pending]) -> Result<()> {
+    /// Wall-clock stops per task of a run, in task order, of one generation or of all:
+    /// (generation, index, stops).
+    pub async fn stops(&self, run: i64, generation: Option<u64>) -> Result<Vec<(u64, u32, u32)>> {
+        let rows = sqlx::query(
+            "SELECT generation, idx, COUNT(*) FROM stops WHERE run_id = ? AND (? IS NULL OR generation = ?)
+             GROUP BY generation, idx ORDER BY generation, idx",
+        )
+        .bind(run)
+        .bind(generation.map(|g| g as i64))
+        .bind(generation.map(|g| g as i64))
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|r| (r.get::<i64, _>(0) as u64, r.get::<i64, _>(1) as u32, r.get::<i64, _>(2) as u32))
+            .collect())
+    }
+
+    /// Every evaluation's wall time of a run, in task order.
+    pub async fn seconds(&self, run: i64) -> Result<Vec<f64>> {
+        Ok(sqlx::query_scalar("SELECT seconds FROM evaluations WHERE run_id = ? ORDER BY generation, idx")
+            .bind(run)
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    /// Records wall-clock stops and accepted results and, for each result that closed its
+    /// generation, the optimiser state of the next one (generation number and JSON), all in
+    /// one transaction: one fsync for the whole batch. A result whose task already has one
+    /// writes nothing.
+    pub async fn record_batch(&self, stops: &[Stop], batch: &[Pending]) -> Result<()> {
         let mut tx = self.pool.begin().await?;
+        for s in stops {
+            sqlx::query(
+                "INSERT INTO stops (run_id, generation, idx, stop, worker, seconds, reason) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(s.run_id)
+            .bind(s.generation as i64)
+            .bind(s.index as i64)
+            .bind(s.stop as i64)
+            .bind(&s.worker)
+            .bind(s.seconds)
+            .bind(&s.reason)
+            .execute(&mut *tx)
+            .await?;
+        }
         for p in batch {
             let e = &p.evaluation;
             let done = sqlx::query(

@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use brachyfit_common::benchmark::{Benchmark, Kind};
-use brachyfit_tests::{Daemon, Scratch, Worker, binary, bits, parse_front, reference_front};
+use brachyfit_tests::{Daemon, Scratch, Worker, binary, bits, checked, parse_front, reference_front};
 
 fn definition(command: Vec<String>, dims: usize, timeout: f64) -> String {
     let params = Benchmark::new(Kind::Zdt1, dims).unwrap().space();
@@ -109,7 +109,7 @@ fn a_crashing_or_hanging_child_fails_tasks_not_the_study() {
 #[test]
 fn a_task_stopped_by_the_wall_clock_goes_out_again_and_the_run_is_unchanged() {
     let scratch = Scratch::new("external-stopped");
-    let d = Daemon::start_logged(&scratch.0, 5_000);
+    let mut d = Daemon::start_logged(&scratch.0, 5_000);
     let marks = scratch.path("marks");
     std::fs::create_dir(&marks).unwrap();
     let each = format!(
@@ -126,10 +126,23 @@ fn a_task_stopped_by_the_wall_clock_goes_out_again_and_the_run_is_unchanged() {
     assert!(stops > 0, "no task hung: the test tests nothing");
     let log = d.log_text();
     assert!(log.contains("handed out again (stop 1 of 3)"), "{log}");
+    // Every stop is counted in status, and stored: a restarted coordinator still counts it.
+    let logged = log.matches("handed out again (stop ").count() as u64;
+    assert_eq!(stops_in_status(&d), logged, "{log}");
+    d.kill();
+    d.restart();
+    assert_eq!(stops_in_status(&d), logged);
     let text = d.export("evaluations", &scratch.0);
     assert!(!text.contains(",failed,"), "a stop was recorded as a result:\n{text}");
     let front = parse_front(&d.export("front", &scratch.0));
     assert_eq!(bits(&front), bits(&reference_front(Kind::Zdt1, 4, 300, 3)));
+}
+
+/// Run 1's wall-clock stops, the last column of `brachyfit status`.
+fn stops_in_status(d: &Daemon) -> u64 {
+    let status = checked(d.cli(&["status"]), "status");
+    let row = status.lines().nth(1).unwrap_or_else(|| panic!("no run in status:\n{status}"));
+    row.split_whitespace().last().and_then(|s| s.parse().ok()).unwrap_or_else(|| panic!("{status}"))
 }
 
 /// Workers that lease several slow tasks at once keep every one of them alive while they

@@ -61,6 +61,9 @@ pub struct Case {
     pub failed: usize,
     /// Every evaluation's wall time (s), sorted.
     pub seconds: Vec<f64>,
+    /// How many times the wall clock stopped a task (each handed out again but a task's
+    /// third, which is its result).
+    pub stops: u64,
 }
 
 /// A selected solution simulated again.
@@ -132,6 +135,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
                 solutions: vec![],
                 failed: 0,
                 seconds: vec![],
+                stops: 0,
             };
             cases.insert(scene.clone(), c);
         }
@@ -144,6 +148,7 @@ async fn read(store: &Store, db: &Path) -> Result<Vec<Case>> {
             improve_on: improve_on.clone(),
             build: row.build.clone(),
         });
+        c.stops += store.stops(row.id, None).await?.iter().map(|s| u64::from(s.2)).sum::<u64>();
         for e in store.evaluations(row.id, None).await? {
             c.seconds.push(e.seconds);
             let (Some(objectives), Some(violation)) = (&e.objectives, e.violation) else {

@@ -107,7 +107,8 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             "<h2>{name}</h2><p>scene <code>{scene}</code>; {runs} run(s) of budget {budget}; {n} evaluations: \
              {ok} succeeded, {infeasible} failed with a graded violation, {failed} without a result. \
              Seconds per evaluation: median {med:.1} (10th-90th percentile {p10:.1}-{p90:.1}); \
-             Newton iterations per evaluation at most {iters}.</p>\
+             Newton iterations per evaluation at most {iters}; {stops} stop(s) by the wall clock of \
+             {limit} s (each handed out again, a task's third recorded as its failure).</p>\
              <p>Pre-optimisation: Dice vagina-uterus {d0:.3}, bladder {d1:.3}; RMS {r0:.2} mm, {r1:.2} mm.</p>",
             name = escape(&c.name),
             scene = c.scene,
@@ -120,6 +121,8 @@ pub fn index(dir: &Path, cases: &[Case], written: &[Written], chosen: Option<Id>
             p10 = percentile(s, 0.1),
             p90 = percentile(s, 0.9),
             iters = join(c.runs.iter().map(|r| r.iterations)),
+            stops = c.stops,
+            limit = join(c.runs.iter().map(|r| r.timeout_seconds)),
             d0 = w.start_dice[0],
             d1 = w.start_dice[1],
             r0 = w.start_rms[0],
@@ -357,6 +360,7 @@ mod tests {
             solutions: vec![s(1, 0.0, true), s(1, 0.0, false), s(1, 2.0, false), s(2, 0.0, true)],
             failed: 0,
             seconds: vec![],
+            stops: 0,
         };
         assert_eq!(held_to_the_start(&case(vec![run(1, false), run(2, false)])), None);
         assert_eq!(
