@@ -14,3 +14,7 @@ CREATE TABLE stops (
     stopped_at  TEXT NOT NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ', 'now')),
     PRIMARY KEY (run_id, generation, idx, stop)
 );
+
+-- A restarted coordinator numbers a task's attempts on from the lease log
+-- (`Store::attempts`), which grows with every hand-out of every run.
+CREATE INDEX leases_by_task ON leases (run_id, generation, idx);

@@ -103,7 +103,7 @@ struct Run {
     /// The newest generation whose opening state is durable; tasks of a later one are
     /// not handed out yet.
     committed: Arc<AtomicU64>,
-    /// Attempts handed out per open task.
+    /// Attempts handed out per open task, continued from the lease log after a restart.
     attempts: HashMap<u32, u32>,
     /// Wall-clock stops per open task, as stored.
     stops: HashMap<u32, u32>,
@@ -208,7 +208,7 @@ impl Dispatcher {
                 budget: row.budget,
                 committed: Arc::new(AtomicU64::new(opt.generation())),
                 opt,
-                attempts: HashMap::new(),
+                attempts: store.attempts(row.id, open).await?.into_iter().collect(),
                 stops: stops.iter().filter(|s| s.0 == open).map(|&(_, index, n)| (index, n)).collect(),
                 stopped: stops.iter().map(|s| u64::from(s.2)).sum(),
                 seconds: store.seconds(row.id).await?,
@@ -822,7 +822,9 @@ mod tests {
             assert!(store.evaluations(1, None).await.unwrap().is_empty(), "a stop is not a result");
             assert!(d.runs[&task.run_id].opt.pending().contains(&(task.index as usize)), "nothing told");
             if stop == 1 {
-                // A restarted coordinator counts the stops stored before it.
+                // A restarted coordinator counts the stops stored before it, and numbers
+                // attempts on from the lease log.
+                d.flush_lease_log().await.unwrap();
                 drop(d);
                 d = Dispatcher::load(store.clone(), Duration::from_secs(60)).await.unwrap();
                 assert_eq!(d.summaries()[0].stops, 1);
@@ -830,7 +832,7 @@ mod tests {
             let (again, rest): (Vec<_>, Vec<_>) =
                 d.lease("w", &problems, 1_000, Instant::now()).into_iter().partition(|t| t.index == first.index);
             task = again.into_iter().next().expect("the stopped task is free again");
-            assert_eq!(task.params, first.params);
+            assert_eq!((task.params.clone(), task.attempt), (first.params.clone(), stop + 1));
             others.extend(rest);
         }
         let (verdict, done) = d.submit(stopped(&others[0], false));

@@ -387,6 +387,19 @@ impl Store {
         Ok(())
     }
 
+    /// The last attempt handed out of each task of a run's generation that has a lease on
+    /// record: (index, attempt). A restarted coordinator numbers the next attempt on from it.
+    pub async fn attempts(&self, run: i64, generation: u64) -> Result<Vec<(u32, u32)>> {
+        let rows = sqlx::query(
+            "SELECT idx, MAX(attempt) FROM leases WHERE run_id = ? AND generation = ? GROUP BY idx ORDER BY idx",
+        )
+        .bind(run)
+        .bind(generation as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows.into_iter().map(|r| (r.get::<i64, _>(0) as u32, r.get::<i64, _>(1) as u32)).collect())
+    }
+
     /// A number that grows with every coordinator start, so lease ids never repeat.
     pub async fn next_epoch(&self) -> Result<i64> {
         let row = sqlx::query("SELECT COALESCE(MAX(epoch), 0) + 1 FROM leases").fetch_one(&self.pool).await?;
