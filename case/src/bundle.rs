@@ -75,12 +75,15 @@ pub fn encode(map: &LabelMap) -> Vec<(u32, u16)> {
 }
 
 fn decode(grid: &Grid, runs: &[(u32, u16)]) -> Result<LabelMap, String> {
+    // A bundle is input: its grid is checked before anything is sized by it.
+    grid.validate().map_err(|e| format!("have an invalid grid: {e}"))?;
+    let covered: u64 = runs.iter().map(|&(n, _)| u64::from(n)).sum();
+    if covered != grid.len() as u64 {
+        return Err(format!("cover {covered} voxels of a {} voxel grid", grid.len()));
+    }
     let mut labels = Vec::with_capacity(grid.len());
     for &(n, l) in runs {
         labels.extend(std::iter::repeat_n(l, n as usize));
-    }
-    if labels.len() != grid.len() {
-        return Err(format!("cover {} voxels of a {} voxel grid", labels.len(), grid.len()));
     }
     Ok(LabelMap { grid: grid.clone(), labels })
 }
@@ -249,6 +252,14 @@ mod tests {
         assert_eq!(d, digest);
         assert_eq!(read.canonical_bytes(), b.canonical_bytes());
         assert_eq!(read.targets.labels().unwrap(), map);
+        // An edited bundle's grid is refused before it sizes anything.
+        let mut huge = b.targets.clone();
+        huge.grid.dims = [65_536; 3];
+        let e = huge.labels().unwrap_err();
+        assert!(e.contains("target labels have an invalid grid") && e.contains("too large"), "{e}");
+        let mut short = b.targets.clone();
+        short.runs.pop();
+        assert!(short.labels().unwrap_err().contains("voxel grid"));
         let bits = |s: &Scene| {
             s.bodies
                 .iter()

@@ -63,6 +63,8 @@ pub fn header_affine(h: &NiftiHeader) -> Option<Matrix4<f64>> {
 pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, FileError> {
     let object = ReaderOptions::new().read_file(path).map_err(|e| error(path, describe(e)))?;
     let header = object.header().clone();
+    scalar_voxels(&header).map_err(|p| error(path, p))?;
+    millimetres(&header).map_err(|p| error(path, p))?;
     let dims = spatial_dims(&header).map_err(|p| error(path, p))?;
     let ras = header_affine(&header)
         .ok_or_else(|| error(path, "has neither an sform nor a qform (both codes 0): its orientation is unknown"))?;
@@ -103,6 +105,35 @@ pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, File
         }
     }
     Ok(labels)
+}
+
+/// A voxel must be one number whose size the header states consistently: the reader sizes
+/// the data by `bitpix` and decodes it by `datatype`, and a mismatch would fail inside it.
+fn scalar_voxels(h: &NiftiHeader) -> Result<(), String> {
+    use NiftiType::*;
+    let kind = h.data_type().map_err(|_| format!("header's datatype {} is not a NIfTI-1 type", h.datatype))?;
+    if !matches!(kind, Uint8 | Int8 | Uint16 | Int16 | Uint32 | Int32 | Uint64 | Int64 | Float32 | Float64) {
+        return Err(format!("holds {kind:?} voxels, not labels (integers or floats)"));
+    }
+    if i64::from(h.bitpix) != 8 * kind.size_of() as i64 {
+        return Err(format!(
+            "header's bitpix is {}, but its datatype {kind:?} has {} bits",
+            h.bitpix,
+            8 * kind.size_of()
+        ));
+    }
+    Ok(())
+}
+
+/// Coordinates are read as millimetres, which is what unit code 0 (unknown) means in
+/// practice; metres or micrometres would scale the anatomy a thousandfold.
+fn millimetres(h: &NiftiHeader) -> Result<(), String> {
+    match h.xyzt_units & 0x07 {
+        0 | 2 => Ok(()),
+        1 => Err("states its coordinates in metres (xyzt_units); brachyfit reads millimetres".into()),
+        3 => Err("states its coordinates in micrometres (xyzt_units); brachyfit reads millimetres".into()),
+        code => Err(format!("header's spatial unit code {code} (xyzt_units) is not a NIfTI unit")),
+    }
 }
 
 /// The three spatial dimensions; any further ones must be 1 (a 3-D volume).
@@ -309,6 +340,25 @@ mod tests {
         assert!(e.contains("cut.nii") && e.contains("truncated"), "{e}");
         let e = read_labels(&dir.join("absent.nii.gz"), Convention::Ras).unwrap_err().to_string();
         assert!(e.contains("absent.nii.gz") && e.contains("no such file"), "{e}");
+        // Header fields that the reader trusts: datatype (offset 70), bitpix (72), and
+        // the spatial unit (xyzt_units, 123).
+        let patched = |offset: usize, value: &[u8]| {
+            let mut b = bytes.clone();
+            b[offset..offset + value.len()].copy_from_slice(value);
+            std::fs::write(&cut, b).unwrap();
+            read_labels(&cut, Convention::Ras).unwrap_err().to_string()
+        };
+        for (offset, value, expect) in [
+            (72, &0i16.to_le_bytes()[..], "bitpix is 0, but its datatype Uint8 has 8 bits"),
+            (72, &4i16.to_le_bytes()[..], "bitpix is 4"),
+            (70, &128i16.to_le_bytes()[..], "Rgb24 voxels, not labels"),
+            (70, &3i16.to_le_bytes()[..], "invalid code `3` for header field datatype"),
+            (123, &[1u8][..], "in metres"),
+            (123, &[3u8][..], "in micrometres"),
+        ] {
+            let e = patched(offset, value);
+            assert!(e.contains("cut.nii") && e.contains(expect), "{expect}: {e}");
+        }
         let e = write_labels(&dir.join("labels.png"), &sample(&oblique_grid()), Convention::Ras).unwrap_err();
         assert!(e.to_string().contains(".nii"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::pareto::non_dominated_2d;
-use crate::space::ParamSpace;
+use crate::space::{MAX_PARAMS, ParamSpace};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -92,8 +92,9 @@ impl Benchmark {
         if dims < 2 {
             return Err(BenchmarkError::TooFewDims { problem: kind, min: 2, got: dims });
         }
-        if kind == Kind::Elli1 && dims > ELLI_MAX_DIMS {
-            return Err(BenchmarkError::TooManyDims { problem: kind, max: ELLI_MAX_DIMS, got: dims });
+        let max = if kind == Kind::Elli1 { ELLI_MAX_DIMS } else { MAX_PARAMS };
+        if dims > max {
+            return Err(BenchmarkError::TooManyDims { problem: kind, max, got: dims });
         }
         let rotation = if kind == Kind::Elli1 { random_rotation(dims, 0x5eed_e111) } else { Vec::new() };
         Ok(Self { kind, dims, rotation })

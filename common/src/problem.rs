@@ -10,6 +10,18 @@ use thiserror::Error;
 use crate::benchmark::{Benchmark, BenchmarkError, Kind};
 use crate::space::{ParamSpace, Parameter};
 
+/// The longest wall-clock limit an evaluation may be given: a week, more than any one
+/// simulation is worth waiting for; far beyond it a deadline overflows the clock.
+pub const MAX_TIMEOUT_SECONDS: f64 = 604_800.0;
+
+/// What is wrong with `seconds` as a wall-clock limit, if anything: it must be finite,
+/// positive (or zero where `zero` allows it) and at most `MAX_TIMEOUT_SECONDS`.
+pub fn limit_problem(seconds: f64, zero: bool) -> Option<String> {
+    let least = if zero { "zero or more" } else { "positive" };
+    let fits = seconds.is_finite() && (seconds > 0.0 || zero && seconds == 0.0) && seconds <= MAX_TIMEOUT_SECONDS;
+    (!fits).then(|| format!("must be {least} and at most {MAX_TIMEOUT_SECONDS} (a week), got {seconds}"))
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum ProblemSpec {
@@ -118,15 +130,11 @@ impl ProblemSpec {
                 if *objectives < 2 {
                     return Err(ProblemError::External(format!("needs at least 2 objectives, got {objectives}")));
                 }
-                if !(timeout_seconds.is_finite() && *timeout_seconds > 0.0) {
-                    return Err(ProblemError::External(format!(
-                        "`timeout_seconds` must be positive, got {timeout_seconds}"
-                    )));
+                if let Some(e) = limit_problem(*timeout_seconds, false) {
+                    return Err(ProblemError::External(format!("`timeout_seconds` {e}")));
                 }
-                if let Some(startup) = startup_seconds.filter(|s| !(s.is_finite() && *s >= 0.0)) {
-                    return Err(ProblemError::External(format!(
-                        "`startup_seconds` must be zero or more, got {startup}"
-                    )));
+                if let Some(e) = startup_seconds.and_then(|s| limit_problem(s, true)) {
+                    return Err(ProblemError::External(format!("`startup_seconds` {e}")));
                 }
                 Ok(ParamSpace::new(params.clone())?)
             }
@@ -139,10 +147,8 @@ impl ProblemSpec {
                 if *iterations == 0 {
                     return Err(ProblemError::Placement("`iterations` must be at least 1".into()));
                 }
-                if !(timeout_seconds.is_finite() && *timeout_seconds > 0.0) {
-                    return Err(ProblemError::Placement(format!(
-                        "`timeout_seconds` must be positive, got {timeout_seconds}"
-                    )));
+                if let Some(e) = limit_problem(*timeout_seconds, false) {
+                    return Err(ProblemError::Placement(format!("`timeout_seconds` {e}")));
                 }
                 if let Some(start) = improve_on {
                     let m = crate::placement::OBJECTIVES.len();
@@ -241,9 +247,14 @@ mod tests {
         };
         assert!(canonical(with_startup("30.0")).ends_with(r#","startup_seconds":30.0}"#), "kept where given");
         assert!(!canonical(external(r#""sim""#, 2, 10.0)).contains("startup"), "absent where not, as before");
-        for bad in
-            [external("", 2, 10.0), external(r#""sim""#, 1, 10.0), external(r#""sim""#, 2, 0.0), with_startup("-1.0")]
-        {
+        for bad in [
+            external("", 2, 10.0),
+            external(r#""sim""#, 1, 10.0),
+            external(r#""sim""#, 2, 0.0),
+            external(r#""sim""#, 2, 1e19),
+            with_startup("-1.0"),
+            with_startup("1e20"),
+        ] {
             let e = ProblemSpec::from_json(bad.as_bytes()).unwrap_err();
             assert!(e.to_string().starts_with("external problem: "), "{bad}: {e}");
         }
@@ -268,6 +279,7 @@ mod tests {
             placement(&"AB".repeat(32), 600, 60.0),
             placement(&d, 0, 60.0),
             placement(&d, 600, -1.0),
+            placement(&d, 600, 1e20),
             placement(&d, 600, 60.0).replace('}', r#","improve_on":[0.3]}"#),
             placement(&d, 600, 60.0).replace('}', r#","improve_on":[0.3,1.5]}"#),
         ] {

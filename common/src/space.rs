@@ -54,6 +54,8 @@ impl Parameter {
 
 #[derive(Debug, Error, PartialEq)]
 pub enum SpaceError {
+    #[error("the parameter space has {0} parameters, at most {MAX_PARAMS} are supported")]
+    TooMany(usize),
     #[error("the parameter space is empty: at least one parameter is needed")]
     Empty,
     #[error("parameter `{name}`: bounds must be finite, got [{lower}, {upper}]")]
@@ -94,10 +96,18 @@ impl From<ParamSpace> for Vec<Parameter> {
     }
 }
 
+/// The most parameters a space may have. The optimiser keeps a full covariance matrix per
+/// cluster and at least `l + 1` members in each (`sizing`), so memory and time grow with
+/// the square of the dimension; a thousand is far past any simulator's calibration.
+pub const MAX_PARAMS: usize = 1_000;
+
 impl ParamSpace {
     pub fn new(params: Vec<Parameter>) -> Result<Self, SpaceError> {
         if params.is_empty() {
             return Err(SpaceError::Empty);
+        }
+        if params.len() > MAX_PARAMS {
+            return Err(SpaceError::TooMany(params.len()));
         }
         for (i, p) in params.iter().enumerate() {
             let err = |make: fn(String, f64, f64) -> SpaceError| make(p.name.clone(), p.lower, p.upper);
@@ -122,6 +132,9 @@ impl ParamSpace {
 
     /// `dims` linear parameters `x1..xn` sharing one box.
     pub fn uniform(dims: usize, lower: f64, upper: f64) -> Result<Self, SpaceError> {
+        if dims > MAX_PARAMS {
+            return Err(SpaceError::TooMany(dims));
+        }
         Self::new((1..=dims).map(|i| Parameter::linear(format!("x{i}"), "", lower, upper)).collect())
     }
 
@@ -200,6 +213,8 @@ mod tests {
         let e = ParamSpace::new(vec![Parameter::linear("a", "", 0.0, 1.0), Parameter::linear("a", "", 0.0, 1.0)])
             .unwrap_err();
         assert_eq!(e, SpaceError::DuplicateName("a".into()));
+        assert!(ParamSpace::uniform(MAX_PARAMS, 0.0, 1.0).is_ok());
+        assert_eq!(ParamSpace::uniform(usize::MAX, 0.0, 1.0), Err(SpaceError::TooMany(usize::MAX)));
     }
 
     #[test]

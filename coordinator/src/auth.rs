@@ -37,6 +37,10 @@ impl Token {
         if token.len() < 16 {
             bail!("token file {}: a token must have at least 16 characters", path.display());
         }
+        // It travels in an HTTP header, which takes visible ASCII only.
+        if let Some(c) = token.chars().find(|c| !c.is_ascii_graphic()) {
+            bail!("token file {}: a token is visible ASCII without spaces, this one holds {c:?}", path.display());
+        }
         Ok(Self(token))
     }
 
@@ -58,7 +62,8 @@ impl Token {
 
     /// Attaches the token to outgoing requests.
     pub fn attach(&self) -> impl Fn(Request<()>) -> Result<Request<()>, Status> + Clone + use<> {
-        let value: tonic::metadata::MetadataValue<_> = self.header().parse().expect("a hex token is valid metadata");
+        let value: tonic::metadata::MetadataValue<_> =
+            self.header().parse().expect("a token is visible ASCII (`read`), which is valid metadata");
         move |mut request: Request<()>| {
             request.metadata_mut().insert("authorization", value.clone());
             Ok(request)
@@ -100,6 +105,16 @@ mod tests {
         assert!(
             constant_time_eq(b"abc", b"abc") && !constant_time_eq(b"abc", b"abd") && !constant_time_eq(b"ab", b"abc")
         );
+        // A file saved by an editor with a byte-order mark, or a PEM file given by mistake,
+        // is refused by name instead of failing later as an HTTP header.
+        let bad = dir.join("bad");
+        for (text, what) in
+            [("\u{feff}0123456789abcdef0123", "'\\u{feff}'"), ("-----BEGIN CERTIFICATE-----\nMIIB\n", "' '")]
+        {
+            std::fs::write(&bad, text).unwrap();
+            let e = Token::read(&bad).err().expect("refused").to_string();
+            assert!(e.contains("token file") && e.contains(what), "{e}");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -41,6 +41,13 @@ pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>, resolution: f64) -
         let e = export.unwrap_or(Path::new(""));
         return Err(error(e, "already exists; choose a new folder for the export").into());
     }
+    // Refused before minutes of meshing, and before the export is written without its scene.
+    if out.is_dir() {
+        return Err(error(out, "is a folder; --out names the scene file to write").into());
+    }
+    if export == Some(out) {
+        return Err(error(out, "is given as both --out and --export").into());
+    }
     let (bundle, timings) = prepare_case(&case, &options).with_context(|| format!("preparing {}", dir.display()))?;
     if let Some(e) = export {
         write_export(&bundle, e)?;

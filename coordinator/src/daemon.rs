@@ -74,8 +74,10 @@ async fn start(opts: &ServeOptions) -> Result<(Shared, tokio::net::TcpListener, 
     // The coordinator's arithmetic is its workers' reference (`identity`).
     brachyfit_fem::arithmetic::check()?;
     // Every listener, loopback or not, requires the token; it is created on first start.
-    let token = Token::load_or_create(&opts.token_file)?;
+    // The store first: a `--db` that is some other file is refused before the token is
+    // written beside it.
     let store = Store::open(&opts.db, true).await?;
+    let token = Token::load_or_create(&opts.token_file)?;
     let dispatcher = Dispatcher::load(store, opts.lease_timeout).await?;
     let listener =
         tokio::net::TcpListener::bind(opts.listen).await.with_context(|| format!("listening on {}", opts.listen))?;
@@ -282,6 +284,14 @@ pub struct LocalReport {
 
 /// The body of `brachyfit run`; `None` when interrupted. `progress` draws the bar.
 pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<LocalReport>> {
+    let cache = opts.db.with_extension("cache");
+    if cache == opts.db {
+        bail!(
+            "--db {}: the local workers keep their cache beside the store with the extension .cache; \
+             name the store otherwise (brachyfit.db, say)",
+            opts.db.display()
+        );
+    }
     let token_file = default_token_file(&opts.db);
     let serve = ServeOptions {
         listen: "127.0.0.1:0".parse().expect("loopback address"),
@@ -327,7 +337,6 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
     if !worker_exe.exists() {
         bail!("worker executable {} not found beside {}", worker_exe.display(), exe.display());
     }
-    let cache = opts.db.with_extension("cache");
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let server = tokio::spawn(service::serve(shared.clone(), listener, token, None, async {
         let _ = stop_rx.await;
@@ -352,6 +361,7 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
     let mut first: Option<u64> = None;
     let tty = progress && std::io::stderr().is_terminal();
     let mut last_line = Instant::now();
+    let mut exited: Vec<Option<std::process::ExitStatus>> = vec![None; children.len()];
     let interrupted = loop {
         let (done, evals, budget, hypervolume) = {
             let d = shared.dispatcher.lock().await;
@@ -384,6 +394,26 @@ pub async fn run_local(opts: &RunOptions, progress: bool) -> Result<Option<Local
                 eprintln!();
             }
             break false;
+        }
+        // A worker ends of itself only on an error it cannot retry (its own message is
+        // above, on the same terminal); the others go on, and when none is left nothing
+        // would ever evaluate the run.
+        for (i, child) in children.iter_mut().enumerate() {
+            if exited[i].is_none()
+                && let Some(status) = child.try_wait().context("checking a local worker")?
+            {
+                exited[i] = Some(status);
+                eprintln!("{}local worker local{i} exited ({status})", if tty { "\n" } else { "" });
+            }
+        }
+        if exited.iter().all(Option::is_some) {
+            let _ = stop_tx.send(());
+            server.await.context("server task")??;
+            bail!(
+                "every local worker exited before the run finished (their errors are above); \
+                 it resumes from {} with the same command",
+                opts.db.display()
+            );
         }
         tokio::select! {
             _ = tokio::time::sleep(Duration::from_millis(200)) => {}
@@ -491,9 +521,7 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
         }
         other => bail!("--what must be `evaluations` or `front`, got `{other}`"),
     }
-    let tmp = out.with_extension("csv.tmp");
-    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("writing {}", out.display()))?;
+    brachyfit_case::file::write_atomically(out, |tmp| std::fs::write(tmp, &text).map_err(|e| e.to_string()))?;
     Ok(())
 }
 

@@ -41,11 +41,11 @@ enum Command {
         /// Bearer token file (created with mode 0600 if missing; default: DB.token).
         #[arg(long)]
         token_file: Option<PathBuf>,
-        /// A lease expires after this long without a heartbeat.
-        #[arg(long, default_value_t = 30_000, value_parser = clap::value_parser!(u64).range(100..))]
+        /// A lease expires after this long without a heartbeat (at most a day).
+        #[arg(long, default_value_t = 30_000, value_parser = clap::value_parser!(u64).range(100..=86_400_000))]
         lease_timeout_ms: u64,
-        /// Heartbeat interval asked of workers.
-        #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(10..))]
+        /// Heartbeat interval asked of workers; shorter than --lease-timeout-ms.
+        #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(10..=86_400_000))]
         heartbeat_ms: u64,
         /// Serve TLS with this certificate (PEM); needs --tls-key.
         #[arg(long, requires = "tls_key")]
@@ -211,8 +211,8 @@ struct ProblemArgs {
 
 /// A placement's wall-clock limit, as every command takes it.
 fn check_timeout(timeout: f64) -> Result<()> {
-    if !(timeout.is_finite() && timeout > 0.0) {
-        anyhow::bail!("--timeout: a positive number of seconds, got {timeout}");
+    if let Some(e) = brachyfit_common::problem::limit_problem(timeout, false) {
+        anyhow::bail!("--timeout: a number of seconds that {e}");
     }
     Ok(())
 }
@@ -611,6 +611,12 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Serve { listen, db, token_file, lease_timeout_ms, heartbeat_ms, tls_cert, tls_key } => {
+            if heartbeat_ms >= lease_timeout_ms {
+                anyhow::bail!(
+                    "--heartbeat-ms {heartbeat_ms} must be shorter than --lease-timeout-ms {lease_timeout_ms}: \
+                     every lease would expire between its worker's heartbeats"
+                );
+            }
             logging("info");
             let token_file = token_file.unwrap_or_else(|| daemon::default_token_file(&db));
             runtime()?.block_on(daemon::serve(daemon::ServeOptions {

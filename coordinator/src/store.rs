@@ -6,7 +6,6 @@
 //! report) never block the writer.
 
 use std::path::Path;
-use std::str::FromStr;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -77,10 +76,8 @@ pub struct RunRow {
 /// database (a `--db` typed wrong) is refused before anything is written to it; so is an
 /// empty one, unless the store is to be created there (a reader, such as the report, would
 /// otherwise turn it into an empty store and then say it holds no runs).
-async fn refuse_other_databases(path: &Path, url: &str, create: bool) -> Result<()> {
-    let options = SqliteConnectOptions::from_str(url)
-        .with_context(|| format!("database path {}", path.display()))?
-        .read_only(true);
+async fn refuse_other_databases(path: &Path, create: bool) -> Result<()> {
+    let options = file_options(path).read_only(true);
     let mut connection = SqliteConnection::connect_with(&options)
         .await
         .with_context(|| format!("opening database {}", path.display()))?;
@@ -104,17 +101,23 @@ async fn refuse_other_databases(path: &Path, url: &str, create: bool) -> Result<
     Ok(())
 }
 
+/// The file at `path`, taken as a name: not a URL (whose `?` and `%` sqlx would read as
+/// options and escapes) and not SQLite's `:memory:`, so that the store is the file the
+/// checks above looked at.
+fn file_options(path: &Path) -> SqliteConnectOptions {
+    let file = if path.is_relative() { Path::new(".").join(path) } else { path.to_path_buf() };
+    SqliteConnectOptions::new().filename(file)
+}
+
 impl Store {
     /// Opens (creating if needed) and migrates the database.
     pub async fn open(path: &Path, create: bool) -> Result<Self> {
-        let url = format!("sqlite://{}", path.display());
         if path.exists() {
-            refuse_other_databases(path, &url, create).await?;
+            refuse_other_databases(path, create).await?;
         } else if !create {
             anyhow::bail!("database {} does not exist", path.display());
         }
-        let options = SqliteConnectOptions::from_str(&url)
-            .with_context(|| format!("database path {}", path.display()))?
+        let options = file_options(path)
             .create_if_missing(create)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
@@ -425,8 +428,7 @@ mod tests {
     async fn another_database_is_refused_and_left_as_it_was() {
         let dir = crate::scratch::dir("store-other");
         let db = dir.join("other.db");
-        let options =
-            SqliteConnectOptions::from_str(&format!("sqlite://{}", db.display())).unwrap().create_if_missing(true);
+        let options = file_options(&db).create_if_missing(true);
         let mut connection = SqliteConnection::connect_with(&options).await.unwrap();
         sqlx::query("CREATE TABLE patients (id INTEGER PRIMARY KEY)").execute(&mut connection).await.unwrap();
         connection.close().await.unwrap();
@@ -437,6 +439,21 @@ mod tests {
         }
         assert_eq!(std::fs::read(&db).unwrap(), before, "not a byte written");
         assert!(!dir.join("other.db-wal").exists());
+    }
+
+    /// A `--db` is the file it names, whatever its characters: nothing in it is read as a
+    /// URL's options or escapes.
+    #[tokio::test]
+    async fn a_store_is_the_file_its_path_names() {
+        let dir = crate::scratch::dir("store-names");
+        for name in ["r.db?mode=memory", "%41.db", "a b#c.db"] {
+            let path = dir.join(name);
+            Store::open(&path, true).await.unwrap().put_problem("d", b"{}").await.unwrap();
+            assert!(path.is_file(), "{name}");
+            let again = Store::open(&path, false).await.unwrap();
+            assert_eq!(again.problem("d").await.unwrap().as_deref(), Some(&b"{}"[..]), "{name}");
+        }
+        assert!(!dir.join("r.db").exists() && !dir.join("A.db").exists());
     }
 
     #[tokio::test]

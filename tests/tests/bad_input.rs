@@ -23,12 +23,22 @@ fn bad_values_create_no_database() {
     fails_with(&["export", "--db", db, "--run", "1", "--what", "front", "--out", "x.csv"], "does not exist");
     fails_with(&["serve", "--listen", "not-an-address", "--db", db], "invalid value");
     fails_with(&["serve", "--lease-timeout-ms", "5", "--db", db], "lease-timeout-ms");
+    fails_with(&["serve", "--lease-timeout-ms", "4294967396", "--db", db], "lease-timeout-ms");
+    fails_with(
+        &["serve", "--lease-timeout-ms", "30000", "--heartbeat-ms", "60000", "--db", db],
+        "--heartbeat-ms 60000 must be shorter than --lease-timeout-ms 30000",
+    );
     let missing = scratch.path("missing.scene");
     let missing = missing.to_str().unwrap();
     fails_with(&["run", "--scene", missing, "--db", db], "missing.scene");
     fails_with(&["run", "--scene", missing, "--problem", "zdt1", "--db", db], "cannot be used with");
     // Refused before the built-in phantom is written to the working directory.
-    fails_with(&["run", "--timeout=-1", "--db", db], "--timeout: a positive number");
+    fails_with(&["run", "--timeout=-1", "--db", db], "--timeout: a number of seconds that must be positive");
+    fails_with(&["run", "--timeout", "1e20", "--db", db], "at most 604800 (a week), got 100000000000000000000");
+    fails_with(&["run", "--dims", "18446744073709551615", "--db", db], "at most 1000 variables");
+    let cache = scratch.path("never.cache");
+    fails_with(&["run", "--problem", "zdt1", "--db", cache.to_str().unwrap()], "name the store otherwise");
+    assert!(!cache.exists() && !scratch.path("never.cache.token").exists(), "nothing was written");
     assert!(!std::path::Path::new("brachyfit-phantom").exists());
     let out = scratch.path("sim");
     let out = out.to_str().unwrap();
@@ -104,6 +114,18 @@ fn bad_requests_leave_the_database_as_it_was() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no run 7"));
     assert!(!scratch.path("f.csv").exists());
+    // An export that cannot be put in place leaves nothing behind.
+    let folder = scratch.path("a-folder");
+    std::fs::create_dir(&folder).unwrap();
+    let db = d.db.to_str().unwrap();
+    let out =
+        run("brachyfit", &["export", "--db", db, "--run", "1", "--what", "front", "--out", folder.to_str().unwrap()]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("a-folder: could not write"));
+    let left: Vec<_> = std::fs::read_dir(&scratch.0).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(
+        !left.iter().any(|n| n.to_string_lossy().contains("partial") || n.to_string_lossy().ends_with(".tmp")),
+        "{left:?}"
+    );
     // A report is of placements; a benchmark study's store has none to show.
     let report = scratch.path("report");
     let out = run("brachyfit", &["report", "--db", d.db.to_str().unwrap(), "--out", report.to_str().unwrap()]);
@@ -123,4 +145,39 @@ fn bad_requests_leave_the_database_as_it_was() {
             && stderr.contains("unfinished runs of this problem: run 1 (--seed 3 --budget 100)"),
         "{stderr}"
     );
+}
+
+/// A run whose local workers all exit (here each fails to make its cache, whose path a
+/// file holds) ends with an error that says so, instead of waiting for ever; the store
+/// keeps the run for a resume.
+#[test]
+fn a_run_whose_workers_all_exit_ends() {
+    let scratch = Scratch::new("workers-exit");
+    let db = scratch.path("w.db");
+    std::fs::write(scratch.path("w.cache"), b"a file, not a folder").unwrap();
+    let mut child = std::process::Command::new(brachyfit_tests::binary("brachyfit"))
+        .args(["run", "--problem", "zdt1", "--budget", "40", "--db", db.to_str().unwrap()])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(180);
+    while child.try_wait().unwrap().is_none() {
+        if std::time::Instant::now() > deadline {
+            child.kill().unwrap();
+            panic!("`brachyfit run` still waits three minutes after its workers exited");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("creating problem cache"), "the workers' own errors are shown: {stderr}");
+    assert!(stderr.contains("local worker local0 exited") && stderr.contains("local worker local1 exited"), "{stderr}");
+    assert!(stderr.contains("every local worker exited before the run finished"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    std::fs::remove_file(scratch.path("w.cache")).unwrap();
+    let again = run("brachyfit", &["run", "--problem", "zdt1", "--budget", "40", "--db", db.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(again.status.success() && stderr.contains("resuming run 1 from"), "{stderr}");
 }

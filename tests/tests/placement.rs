@@ -190,6 +190,26 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
         assert!((20.0..300.0).contains(&v.as_f64().unwrap()), "planning volume {v} cm^3");
     }
 
+    // An --out that cannot be the scene is refused before the meshing, and before an
+    // export is written without it.
+    let export = scratch.path("export");
+    for (out, expect) in [(scratch.0.clone(), "is a folder"), (export.clone(), "both --out and --export")] {
+        let refused = run(
+            "brachyfit",
+            &[
+                "prepare",
+                "--case",
+                case.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+                "--export",
+                export.to_str().unwrap(),
+            ],
+        );
+        let stderr = String::from_utf8_lossy(&refused.stderr);
+        assert!(!refused.status.success() && stderr.contains(expect), "{stderr}");
+        assert!(!export.exists(), "nothing exported");
+    }
     let scene = scratch.path("scene.bundle");
     let prepared =
         last_json(&run("brachyfit", &["prepare", "--case", case.to_str().unwrap(), "--out", scene.to_str().unwrap()]));
