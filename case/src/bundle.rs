@@ -18,6 +18,12 @@ use std::path::Path;
 
 pub const FORMAT: &str = "brachyfit-scene/1";
 
+/// The most JSON a bundle file may inflate to. Patients' scenes are a few megabytes
+/// (`patient1-venezia`'s 0.7 MB); without a bound a small file that inflates without end (a
+/// gzip bomb), sent with a study or fetched by a worker, would take the whole memory of the
+/// coordinator or the worker.
+pub const MAX_JSON_BYTES: u64 = 1 << 30;
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Bundle {
@@ -159,10 +165,7 @@ impl Bundle {
     /// A bundle file's bytes (gzip-compressed, as `write` leaves them) parsed and checked
     /// as `read` does: what the coordinator receives with a study and workers fetch.
     pub fn from_file_bytes(file: &[u8], expected: Option<&str>) -> Result<(Bundle, String), String> {
-        let mut bytes = Vec::new();
-        flate2::read::GzDecoder::new(file)
-            .read_to_end(&mut bytes)
-            .map_err(|e| format!("not a scene bundle (gzip-compressed JSON): {e}"))?;
+        let bytes = inflate(file, MAX_JSON_BYTES)?;
         let digest = digest_of(&bytes);
         if let Some(expected) = expected {
             if digest != expected {
@@ -191,6 +194,22 @@ impl Bundle {
         }
         Ok((bundle, digest))
     }
+}
+
+/// A bundle file's JSON, refused once it passes `limit` bytes: the limit, not the file's
+/// claim, bounds what is allocated.
+fn inflate(file: &[u8], limit: u64) -> Result<Vec<u8>, String> {
+    let mut bytes = Vec::new();
+    flate2::read::GzDecoder::new(file)
+        .take(limit + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("not a scene bundle (gzip-compressed JSON): {e}"))?;
+    if bytes.len() as u64 > limit {
+        return Err(format!(
+            "not a scene bundle: it inflates to more than {limit} bytes of JSON, the most a scene may hold"
+        ));
+    }
+    Ok(bytes)
 }
 
 pub fn digest_of(bytes: &[u8]) -> String {
@@ -273,5 +292,23 @@ mod tests {
         let bad = Bundle::read(&path, None).unwrap_err().to_string();
         assert!(bad.contains("not a scene bundle"), "{bad}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A file is inflated only as far as the limit: a gzip bomb is refused, not allocated.
+    #[test]
+    fn a_bundle_that_inflates_past_the_limit_is_refused() {
+        let gz = |n: usize| {
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+            e.write_all(&vec![b' '; n]).unwrap();
+            e.finish().unwrap()
+        };
+        assert_eq!(inflate(&gz(1_000), 1_000).unwrap().len(), 1_000);
+        let e = inflate(&gz(1_001), 1_000).unwrap_err();
+        assert!(e.contains("more than 1000 bytes"), "{e}");
+        // 16 MiB of blanks in a file of about 16 kB (deflate's ratio is at most about 1,000):
+        // refused after the first MiB.
+        let bomb = gz(16 << 20);
+        assert!(bomb.len() < 64 << 10);
+        assert!(inflate(&bomb, 1 << 20).unwrap_err().contains("more than 1048576 bytes"));
     }
 }

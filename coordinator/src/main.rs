@@ -44,9 +44,10 @@ enum Command {
         /// A lease expires after this long without a heartbeat (at most a day).
         #[arg(long, default_value_t = 30_000, value_parser = clap::value_parser!(u64).range(100..=86_400_000))]
         lease_timeout_ms: u64,
-        /// Heartbeat interval asked of workers; shorter than --lease-timeout-ms.
-        #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(10..=86_400_000))]
-        heartbeat_ms: u64,
+        /// Heartbeat interval asked of workers; shorter than --lease-timeout-ms (default: 5,000,
+        /// or a third of the lease timeout where that is shorter).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(10..=86_400_000))]
+        heartbeat_ms: Option<u64>,
         /// Serve TLS with this certificate (PEM); needs --tls-key.
         #[arg(long, requires = "tls_key")]
         tls_cert: Option<PathBuf>,
@@ -381,7 +382,7 @@ enum Bench {
     /// The FEM engine's default solve on a procedural scene of the study's size (and
     /// multiples), median wall time split by phase; ends with one JSON line.
     Sim {
-        /// Multiples of the study's number of tetrahedra, comma-separated.
+        /// Multiples of the study's number of tetrahedra, comma-separated (0.05 to 16).
         #[arg(long, value_delimiter = ',', default_value = "1,2,4")]
         scale: Vec<f64>,
         #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
@@ -498,8 +499,10 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Bench(Bench::Sim { scale, repeats, threads, force, applicator, study_base }) => {
             logging("warn");
-            if let Some(s) = scale.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-                anyhow::bail!("--scale: every multiple must be positive, got {s}");
+            // Below 0.05 the generator's shells keep their coarsest mesh, and far above 16
+            // the scene outgrows the memory of the machines it is measured on.
+            if let Some(s) = scale.iter().find(|s| !(0.05..=16.0).contains(*s)) {
+                anyhow::bail!("--scale: every multiple of the study's mesh must be from 0.05 to 16, got {s}");
             }
             let force = match force.as_deref() {
                 None => None,
@@ -611,6 +614,8 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Serve { listen, db, token_file, lease_timeout_ms, heartbeat_ms, tls_cert, tls_key } => {
+            // A shorter lease alone brings its heartbeat down with it: three beats a lease.
+            let heartbeat_ms = heartbeat_ms.unwrap_or((lease_timeout_ms / 3).min(5_000));
             if heartbeat_ms >= lease_timeout_ms {
                 anyhow::bail!(
                     "--heartbeat-ms {heartbeat_ms} must be shorter than --lease-timeout-ms {lease_timeout_ms}: \

@@ -56,6 +56,11 @@ fn bad_values_create_no_database() {
     fails_with(&["bench", "accuracy", "--out", out, "--resolutions", "0.1"], "--resolutions: 0.1 is outside");
     fails_with(&["bench", "accuracy", "--out", out, "--tolerances", "2"], "--tolerances: 2 is not in (0, 1)");
     fails_with(&["bench", "accuracy", "--out", out, "--case", "patient9"], "no built-in phantom `patient9`");
+    fails_with(
+        &["bench", "sim", "--scale", "1e9"],
+        "--scale: every multiple of the study's mesh must be from 0.05 to 16",
+    );
+    fails_with(&["bench", "sim", "--scale", "1,0.01"], "got 0.01");
     fails_with(&["report", "--db", db, "--out", out], "does not exist");
     fails_with(&["report", "--db", db, "--out", out, "--solution", "1-2"], "RUN-GENERATION-INDEX");
     // A reader given an empty file says so, and leaves it empty rather than making a store of it.
