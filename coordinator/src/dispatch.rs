@@ -450,7 +450,8 @@ impl Dispatcher {
     /// is durable; only then may the worker be told.
     pub fn submit(&mut self, r: Report) -> (Verdict, Option<oneshot::Receiver<()>>) {
         let Some(run) = self.runs.get(&r.run_id) else {
-            return (Verdict::Rejected(format!("unknown run {}", r.run_id)), None);
+            let reason = format!("unknown run {}", r.run_id);
+            return (self.reject(&r, reason), None);
         };
         if r.problem != run.problem {
             let reason =
@@ -466,7 +467,7 @@ impl Dispatcher {
         let len = run.opt.ask().len();
         if r.generation > open || r.index as usize >= len {
             let reason = format!("unknown task: run {} has no generation {} index {}", r.run_id, r.generation, r.index);
-            return (Verdict::Rejected(reason), None);
+            return (self.reject(&r, reason), None);
         }
         if !run.opt.pending().contains(&(r.index as usize)) {
             self.drop_leases_of(r.run_id, r.generation, r.index);
@@ -778,6 +779,44 @@ mod tests {
         set("UPDATE runs SET finished = 1 WHERE id = 1").execute(&mut raw).await.unwrap();
         Dispatcher::load(store.clone(), timeout).await.unwrap();
         assert_eq!(builds(store.runs().await.unwrap()), [Some(other.to_string()), Some(this.to_string())]);
+    }
+
+    /// A report naming no task of the store (a run or an index that does not exist, as from
+    /// a worker whose coordinator was replaced) is refused with the reason, and the
+    /// reporter's own lease is dropped, so the task it held goes out again at once.
+    #[tokio::test]
+    async fn a_report_for_no_task_is_refused_and_frees_its_lease() {
+        let dir = crate::scratch::dir("dispatch-unknown");
+        let store = Store::open(&dir.join("runs.db"), true).await.unwrap();
+        let spec = ProblemSpec::Benchmark { problem: Kind::Zdt1, dims: 3 };
+        let mut d = Dispatcher::load(store, Duration::from_secs(60)).await.unwrap();
+        d.submit_study("u", &spec, &[1], 100).await.unwrap();
+        let problems = [spec.digest()];
+        for (run_id, index, want) in
+            [(99, 0, "unknown run 99"), (1, 10_000, "unknown task: run 1 has no generation 0 index 10000")]
+        {
+            let task = d.lease("w", &problems, 1, Instant::now()).pop().expect("a task");
+            let (verdict, done) = d.submit(Report {
+                worker: "w".into(),
+                lease_id: task.lease_id,
+                run_id,
+                generation: task.generation,
+                index,
+                objectives: vec![0.5, 0.5],
+                violation: 0.0,
+                error: None,
+                seconds: 1.0,
+                problem: task.problem.clone(),
+                details: None,
+                timed_out: false,
+            });
+            assert_eq!(verdict, Verdict::Rejected(want.into()));
+            assert!(done.is_none(), "nothing to commit");
+            let again = d.lease("v", &problems, 1_000, Instant::now());
+            assert!(again.iter().any(|t| t.index == task.index), "{want}: the task is free again");
+            d.release("v", &again.iter().map(|t| t.lease_id).collect::<Vec<_>>());
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// A task stopped by the wall clock is not told to the optimiser but handed out again;

@@ -41,12 +41,13 @@ enum Command {
         /// Bearer token file (created with mode 0600 if missing; default: DB.token).
         #[arg(long)]
         token_file: Option<PathBuf>,
-        /// A lease expires after this long without a heartbeat (at most a day).
-        #[arg(long, default_value_t = 30_000, value_parser = clap::value_parser!(u64).range(100..=86_400_000))]
+        /// A lease expires after this long without a heartbeat (300 ms to a day).
+        #[arg(long, default_value_t = 30_000, value_parser = clap::value_parser!(u64).range(300..=86_400_000))]
         lease_timeout_ms: u64,
-        /// Heartbeat interval asked of workers; shorter than --lease-timeout-ms (default: 5,000,
-        /// or a third of the lease timeout where that is shorter).
-        #[arg(long, value_parser = clap::value_parser!(u64).range(10..=86_400_000))]
+        /// Heartbeat interval asked of workers: at least 100 (workers beat no faster) and
+        /// shorter than --lease-timeout-ms (default: 5,000, or a third of the lease timeout
+        /// where that is shorter).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(100..=86_400_000))]
         heartbeat_ms: Option<u64>,
         /// Serve TLS with this certificate (PEM); needs --tls-key.
         #[arg(long, requires = "tls_key")]
@@ -614,7 +615,8 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Serve { listen, db, token_file, lease_timeout_ms, heartbeat_ms, tls_cert, tls_key } => {
-            // A shorter lease alone brings its heartbeat down with it: three beats a lease.
+            // A shorter lease alone brings its heartbeat down with it: three beats a lease,
+            // never under the workers' floor of 100 ms (hence the lease's least, 300 ms).
             let heartbeat_ms = heartbeat_ms.unwrap_or((lease_timeout_ms / 3).min(5_000));
             if heartbeat_ms >= lease_timeout_ms {
                 anyhow::bail!(

@@ -309,7 +309,8 @@ impl Store {
     /// Records wall-clock stops and accepted results and, for each result that closed its
     /// generation, the optimiser state of the next one (generation number and JSON), all in
     /// one transaction: one fsync for the whole batch. A result whose task already has one
-    /// writes nothing.
+    /// fails the whole batch: `dispatch` keeps duplicates from getting this far, so one
+    /// that does is a bug, and nothing of it is written.
     pub async fn record_batch(&self, stops: &[Stop], batch: &[Pending]) -> Result<()> {
         let mut tx = self.pool.begin().await?;
         for s in stops {

@@ -23,6 +23,8 @@ fn bad_values_create_no_database() {
     fails_with(&["export", "--db", db, "--run", "1", "--what", "front", "--out", "x.csv"], "does not exist");
     fails_with(&["serve", "--listen", "not-an-address", "--db", db], "invalid value");
     fails_with(&["serve", "--lease-timeout-ms", "5", "--db", db], "lease-timeout-ms");
+    fails_with(&["serve", "--lease-timeout-ms", "299", "--db", db], "300..=86400000");
+    fails_with(&["serve", "--heartbeat-ms", "99", "--db", db], "100..=86400000");
     fails_with(&["serve", "--lease-timeout-ms", "4294967396", "--db", db], "lease-timeout-ms");
     fails_with(
         &["serve", "--lease-timeout-ms", "30000", "--heartbeat-ms", "60000", "--db", db],
