@@ -88,11 +88,22 @@ impl Case {
         let toml_path = dir.join("case.toml");
         let text = std::fs::read_to_string(&toml_path).map_err(|e| error(&toml_path, e.to_string()))?;
         let file: CaseFile = toml::from_str(&text).map_err(|e| error(&toml_path, e.to_string()))?;
+        let l = file.labels;
+        // 0 is the background, so it always "holds" voxels; two organs on one label would
+        // mesh as one body. Either fails far from here, in meshing, without the cause.
+        let organs = [("vagina_uterus", l.vagina_uterus), ("bladder", l.bladder), ("cavity", l.cavity)];
+        for (i, (name, label)) in organs.iter().enumerate() {
+            if *label == 0 {
+                return Err(error(&toml_path, format!("[labels] {name} is 0, the background's label")));
+            }
+            if let Some((other, _)) = organs[..i].iter().find(|(_, o)| o == label) {
+                return Err(error(&toml_path, format!("[labels] {other} and {name} are both label {label}")));
+            }
+        }
         let at = |p: &Path| dir.join(p);
         let nifti = |p: &Path| crate::nifti::read_labels(&at(p), file.convention);
         let diagnostic = nifti(&file.diagnostic)?;
         let planning = nifti(&file.planning)?;
-        let l = file.labels;
         for (map, path) in [(&diagnostic, &file.diagnostic), (&planning, &file.planning)] {
             for (name, label) in
                 [("vagina-uterus", l.vagina_uterus), ("bladder", l.bladder), ("abdomino-pelvic cavity", l.cavity)]
@@ -202,6 +213,11 @@ pub(crate) mod tests {
         // A label that is not in the maps.
         with("[transform]", "[labels]\nbladder = 9\n\n[transform]");
         expect_error(&dir, "diagnostic.nii.gz", &["bladder", "label 9", "empty"]);
+        // The background's label, and one label for two organs.
+        with("[transform]", "[labels]\ncavity = 0\n\n[transform]");
+        expect_error(&dir, "case.toml", &["[labels] cavity is 0"]);
+        with("[transform]", "[labels]\nbladder = 1\n\n[transform]");
+        expect_error(&dir, "case.toml", &["[labels] vagina_uterus and bladder are both label 1"]);
         // An organ erased from the planning map.
         restore();
         let mut planning = crate::nifti::read_labels(&dir.join("planning.nii"), Convention::Lps).unwrap();

@@ -35,11 +35,16 @@ pub struct Grid {
     pub affine: Matrix4<f64>,
 }
 
+/// The most voxels a grid may have: 268 million, past a pelvis (300 x 300 x 200 mm) at
+/// 0.5 mm (144 million) and 5 times a planning MRI. A label map is read as doubles, 2 GiB at
+/// the limit; without one, a header or a scene bundle of a few bytes could ask for tens.
+pub const MAX_VOXELS: usize = 1 << 28;
+
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum GridError {
     #[error("grid has a zero dimension: {0:?}")]
     Empty([usize; 3]),
-    #[error("grid of {0:?} voxels is too large (over 2^31)")]
+    #[error("grid of {0:?} voxels is too large (over 2^28, {MAX_VOXELS})")]
     TooLarge([usize; 3]),
     #[error("grid affine is not invertible or not finite")]
     Singular,
@@ -59,7 +64,7 @@ impl Grid {
         if self.dims.contains(&0) {
             return Err(GridError::Empty(self.dims));
         }
-        if self.dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).is_none_or(|n| n > (1 << 31)) {
+        if self.dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).is_none_or(|n| n > MAX_VOXELS) {
             return Err(GridError::TooLarge(self.dims));
         }
         if self.affine.row(3) != nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0) {

@@ -61,8 +61,9 @@ pub fn header_affine(h: &NiftiHeader) -> Option<Matrix4<f64>> {
 /// Reads a label map into the world frame of `convention`. Labels must be non-negative
 /// integers below 65,536 (float files holding such values are accepted).
 pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, FileError> {
-    let object = ReaderOptions::new().read_file(path).map_err(|e| error(path, describe(e)))?;
-    let header = object.header().clone();
+    // The header alone first: its checks (the grid's size among them) come before the
+    // volume it describes is read and converted.
+    let header = NiftiHeader::from_file(path).map_err(|e| error(path, describe(e)))?;
     scalar_voxels(&header).map_err(|p| error(path, p))?;
     millimetres(&header).map_err(|p| error(path, p))?;
     let dims = spatial_dims(&header).map_err(|p| error(path, p))?;
@@ -70,6 +71,7 @@ pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, File
         .ok_or_else(|| error(path, "has neither an sform nor a qform (both codes 0): its orientation is unknown"))?;
     let grid = Grid { dims, affine: convention.from_ras() * ras };
     grid.validate().map_err(|e| error(path, e.to_string()))?;
+    let object = ReaderOptions::new().read_file(path).map_err(|e| error(path, describe(e)))?;
     use ::nifti::IntoNdArray;
     let data = object.into_volume().into_ndarray::<f64>().map_err(|e| error(path, describe(e)))?;
     // Further dimensions are all 1 (checked above), missing ones count as 1.
@@ -352,9 +354,11 @@ mod tests {
             (72, &0i16.to_le_bytes()[..], "bitpix is 0, but its datatype Uint8 has 8 bits"),
             (72, &4i16.to_le_bytes()[..], "bitpix is 4"),
             (70, &128i16.to_le_bytes()[..], "Rgb24 voxels, not labels"),
-            (70, &3i16.to_le_bytes()[..], "invalid code `3` for header field datatype"),
+            (70, &3i16.to_le_bytes()[..], "header's datatype 3 is not a NIfTI-1 type"),
             (123, &[1u8][..], "in metres"),
             (123, &[3u8][..], "in micrometres"),
+            // 2,048^3 voxels claimed by a file of a few kB: refused from the header alone.
+            (42, &[0u8, 8, 0, 8, 0, 8][..], "[2048, 2048, 2048] voxels is too large"),
         ] {
             let e = patched(offset, value);
             assert!(e.contains("cut.nii") && e.contains(expect), "{expect}: {e}");

@@ -14,6 +14,11 @@ use crate::space::{ParamSpace, Parameter};
 /// simulation is worth waiting for; far beyond it a deadline overflows the clock.
 pub const MAX_TIMEOUT_SECONDS: f64 = 604_800.0;
 
+/// The most objectives an external problem may have. Past a handful nearly every result is
+/// non-dominated, and the optimiser's sizing and archive grow with the count; a definition
+/// that asks for millions would take the coordinator's memory at submission.
+pub const MAX_OBJECTIVES: usize = 16;
+
 /// What is wrong with `seconds` as a wall-clock limit, if anything: it must be finite,
 /// positive (or zero where `zero` allows it) and at most `MAX_TIMEOUT_SECONDS`.
 pub fn limit_problem(seconds: f64, zero: bool) -> Option<String> {
@@ -127,8 +132,10 @@ impl ProblemSpec {
                 if command.is_empty() || command[0].is_empty() {
                     return Err(ProblemError::External("`command` must name a program".into()));
                 }
-                if *objectives < 2 {
-                    return Err(ProblemError::External(format!("needs at least 2 objectives, got {objectives}")));
+                if !(2..=MAX_OBJECTIVES).contains(objectives) {
+                    return Err(ProblemError::External(format!(
+                        "needs from 2 to {MAX_OBJECTIVES} objectives, got {objectives}"
+                    )));
                 }
                 if let Some(e) = limit_problem(*timeout_seconds, false) {
                     return Err(ProblemError::External(format!("`timeout_seconds` {e}")));
@@ -250,6 +257,8 @@ mod tests {
         for bad in [
             external("", 2, 10.0),
             external(r#""sim""#, 1, 10.0),
+            external(r#""sim""#, MAX_OBJECTIVES + 1, 10.0),
+            external(r#""sim""#, 1_000_000_000, 10.0),
             external(r#""sim""#, 2, 0.0),
             external(r#""sim""#, 2, 1e19),
             with_startup("-1.0"),

@@ -127,7 +127,14 @@ impl Evaluator for External {
                     if objectives.len() != self.objectives {
                         return Err(format!("expected {} objectives, got {}", self.objectives, objectives.len()).into());
                     }
-                    return Ok(Evaluated { objectives, violation: answer.violation.unwrap_or(0.0), details: None });
+                    // Checked here, as a failure of the task: the coordinator would refuse
+                    // such a result and hand the task out again, to the same answer. (JSON
+                    // cannot hold a non-finite objective.)
+                    let violation = answer.violation.unwrap_or(0.0);
+                    if !(violation.is_finite() && violation >= 0.0) {
+                        return Err(format!("answer's violation must be finite and >= 0, got {violation}").into());
+                    }
+                    return Ok(Evaluated { objectives, violation, details: None });
                 }
                 Err(RecvTimeoutError::Timeout) => {
                     stop(running);
@@ -192,6 +199,15 @@ mod tests {
 
         let garbage = sh("read -r line; echo not-json", 5_000);
         assert!(matches!(garbage.evaluate(&[0.1]).unwrap_err(), Unscored::Failed(r) if r.contains("malformed")));
+        // Answers the coordinator would refuse are failures here, not retried for ever.
+        for (answer, want) in [
+            (r#"{"id":1,"objectives":[1.0,2.0],"violation":-1}"#, "violation must be finite and >= 0, got -1"),
+            // JSON has no infinity; a number past a double's range is refused as malformed.
+            (r#"{"id":1,"objectives":[1.0,1e999]}"#, "malformed line (number out of range"),
+        ] {
+            let bad = sh(&format!("read -r line; echo '{answer}'"), 5_000);
+            assert!(matches!(bad.evaluate(&[0.1]).unwrap_err(), Unscored::Failed(r) if r.contains(want)), "{answer}");
+        }
 
         let missing =
             External::new(vec!["/nonexistent/brachyfit-sim".into()], 2, Duration::from_secs(1), Duration::ZERO);

@@ -85,6 +85,13 @@ pub async fn run(settings: Settings, stop: impl std::future::Future<Output = ()>
     let mut held = Held { problems: HashMap::new() };
     std::fs::create_dir_all(&settings.cache)
         .with_context(|| format!("creating problem cache {}", settings.cache.display()))?;
+    // Mistakes of configuration end the worker here, named, rather than being retried as
+    // an unreachable coordinator until `give_up_after`.
+    let probe = settings.cache.join(format!(".probe.{}", std::process::id()));
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("problem cache {} is not writable", settings.cache.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    endpoint(&settings)?;
     let mut backoff = Duration::from_millis(100);
     // Tokio's clock, which a test can pause and advance.
     let mut unreachable_since: Option<tokio::time::Instant> = None;
@@ -128,9 +135,23 @@ enum SessionEnd {
     Retry(anyhow::Error, bool),
 }
 
-async fn connect(settings: &Settings) -> Result<Client> {
-    let channel = Endpoint::from_shared(settings.coordinator.clone())
-        .with_context(|| format!("coordinator address {}", settings.coordinator))?
+/// The coordinator's endpoint, with TLS where the address asks for it; any error is one of
+/// configuration (`--coordinator`, `--ca-file`), which trying again cannot mend.
+fn endpoint(settings: &Settings) -> Result<Endpoint> {
+    let address = &settings.coordinator;
+    let tls = match address.split_once("://").map(|(scheme, _)| scheme) {
+        Some("http") => false,
+        Some("https") => true,
+        _ => bail!("--coordinator {address}: the address needs its scheme, http:// or https://"),
+    };
+    if tls && settings.ca.is_none() {
+        bail!("--coordinator {address}: an https:// address needs --ca-file, the CA certificate to verify it by");
+    }
+    if !tls && settings.ca.is_some() {
+        bail!("--coordinator {address}: --ca-file is given, so the address should be https://");
+    }
+    let channel = Endpoint::from_shared(address.clone())
+        .map_err(|e| anyhow!("--coordinator {address}: not an address ({e})"))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
         // A connection cut without a reset (a network partition, a NAT or firewall that
@@ -139,13 +160,28 @@ async fn connect(settings: &Settings) -> Result<Client> {
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_timeout(Duration::from_secs(10))
         .keep_alive_while_idle(true);
-    let channel = match &settings.ca {
+    // tonic takes a file without certificates as an empty set of roots, which fails only
+    // at the handshake, as a coordinator that cannot be verified.
+    if let Some(pem) = &settings.ca {
+        use rustls_pki_types::{CertificateDer, pem::PemObject};
+        let mut certificates = CertificateDer::pem_slice_iter(pem);
+        match certificates.next() {
+            Some(Ok(_)) if certificates.all(|c| c.is_ok()) => {}
+            Some(Ok(_)) | Some(Err(_)) => bail!("--ca-file: a certificate in it is not valid PEM"),
+            None => bail!("--ca-file: holds no PEM certificate (-----BEGIN CERTIFICATE-----)"),
+        }
+    }
+    Ok(match &settings.ca {
         Some(pem) => channel
             .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))
-            .context("TLS configuration")?,
+            .map_err(|e| anyhow!("--ca-file: not a usable CA certificate ({e})"))?,
         None => channel,
-    };
-    let channel = channel.connect().await.with_context(|| format!("connecting to {}", settings.coordinator))?;
+    })
+}
+
+async fn connect(settings: &Settings) -> Result<Client> {
+    let channel =
+        endpoint(settings)?.connect().await.with_context(|| format!("connecting to {}", settings.coordinator))?;
     Ok(WorkClient::with_interceptor(channel, auth(&settings.token)?))
 }
 
@@ -382,6 +418,43 @@ async fn release_in_flight(settings: &Settings, in_flight: &Arc<Mutex<InFlight>>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A mistaken address or CA file is named at once, before any attempt to connect,
+    /// instead of being retried as an unreachable coordinator.
+    #[tokio::test(start_paused = true)]
+    async fn a_mistaken_address_or_ca_file_ends_the_worker_at_once() {
+        let cache = std::env::temp_dir().join(format!("brachyfit-address-{}", std::process::id()));
+        let settings = |coordinator: &str, ca: Option<&[u8]>| Settings {
+            coordinator: coordinator.into(),
+            token: "token".into(),
+            name: "probe".into(),
+            cache: cache.clone(),
+            max_tasks: 1,
+            give_up_after: Duration::from_secs(300),
+            max_backoff: Duration::from_secs(30),
+            ca: ca.map(<[u8]>::to_vec),
+            threads: 1,
+        };
+        for (coordinator, ca, want) in [
+            ("head-node:7070", None, "needs its scheme, http:// or https://"),
+            ("https://head-node:7070", None, "needs --ca-file"),
+            ("http://head-node:7070", Some(&b"pem"[..]), "should be https://"),
+            ("https://head-node:7070", Some(&b"not a certificate"[..]), "--ca-file: holds no PEM certificate"),
+            (
+                "https://head-node:7070",
+                Some(&b"-----BEGIN CERTIFICATE-----\n!!\n-----END CERTIFICATE-----\n"[..]),
+                "not valid PEM",
+            ),
+            ("http://head node:7070", None, "not an address"),
+        ] {
+            let started = tokio::time::Instant::now();
+            let error = format!("{:#}", run(settings(coordinator, ca), std::future::pending()).await.unwrap_err());
+            assert!(error.contains(want) && !error.contains("giving up"), "{coordinator}: {error}");
+            assert_eq!(started.elapsed(), Duration::ZERO, "{coordinator}: not retried");
+        }
+        assert!(endpoint(&settings("http://127.0.0.1:7070", None)).is_ok());
+        let _ = std::fs::remove_dir_all(&cache);
+    }
 
     /// While a coordinator restarts, a worker keeps trying for `give_up_after` (ten minutes
     /// by default; here five, on tokio's paused clock), at most `max_backoff` apart, so it
