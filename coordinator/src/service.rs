@@ -18,6 +18,8 @@ use tracing::{error, info};
 use crate::auth::Token;
 use crate::dispatch::{Dispatcher, Report, Verdict};
 use brachyfit_case::EVALUATOR;
+use brachyfit_case::bundle::Bundle;
+use brachyfit_case::evaluation::{Evaluation, Limits};
 use brachyfit_common::problem::ProblemSpec;
 use brachyfit_fem::arithmetic;
 use brachyfit_proto::v1::admin_server::{Admin, AdminServer};
@@ -264,10 +266,25 @@ impl Admin for Shared {
             let Some(expected) = spec.scene().map(str::to_owned) else {
                 return Err(Status::invalid_argument("a scene bundle came with a problem that names none"));
             };
-            // Checked whole before it is kept: a bundle that workers would refuse is refused here.
+            // Checked whole before it is kept: a bundle that workers would refuse is refused
+            // here, and its targets are prepared as every worker prepares them before its
+            // first evaluation, since a worker that cannot prepare them ends (each of them
+            // would, one after the other).
             let bytes = r.scene;
+            let limits = match &spec {
+                ProblemSpec::Placement { iterations, timeout_seconds, .. } => Some(Limits {
+                    iterations: *iterations,
+                    wall_clock: Duration::from_secs_f64(*timeout_seconds),
+                    threads: 1,
+                }),
+                _ => None,
+            };
             let bytes = tokio::task::spawn_blocking(move || {
-                brachyfit_case::bundle::Bundle::from_file_bytes(&bytes, Some(&expected)).map(|_| bytes)
+                let (bundle, _) = Bundle::from_file_bytes(&bytes, Some(&expected))?;
+                if let Some(limits) = limits {
+                    Evaluation::new(bundle, limits)?;
+                }
+                Ok::<_, String>(bytes)
             })
             .await
             .map_err(|e| Status::internal(e.to_string()))?

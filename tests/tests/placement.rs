@@ -324,6 +324,27 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     }
     let status = String::from_utf8(daemon.cli(&["status"]).stdout).unwrap();
     assert_eq!(status.lines().count(), 4, "a header, two runs, the workers: {status}");
+    // A well-formed scene whose targets cannot be scored (its bladder's label is on no
+    // voxel) is refused by the daemon, which prepares them as a worker would; without
+    // --allow-worse-than-start the client itself would have refused it, scoring the start.
+    let (mut unscorable, _) = brachyfit_case::bundle::Bundle::read(std::path::Path::new(scene), None).unwrap();
+    unscorable.targets.bladder = 99;
+    let unscorable_path = scratch.path("unscorable.scene");
+    unscorable.write(&unscorable_path).unwrap();
+    let out = daemon.cli(&[
+        "study",
+        "submit",
+        "--scene",
+        unscorable_path.to_str().unwrap(),
+        "--allow-worse-than-start",
+        "--budget",
+        "2",
+        "--seeds",
+        "1",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("the planning map has no label 99"), "{stderr}");
+    assert_eq!(String::from_utf8(daemon.cli(&["status"]).stdout).unwrap(), status, "nothing submitted");
     let measured = status.lines().skip(1).take(2).all(|l| l.split_whitespace().nth(6) == Some("0.0000"));
     assert!(measured, "a placement's front is measured in Dice space, at 0 before any result: {status}");
     // The study's experiment in one command: a study per case, the runs seeded 1 to N. A
