@@ -419,22 +419,26 @@ async fn release_in_flight(settings: &Settings, in_flight: &Arc<Mutex<InFlight>>
 mod tests {
     use super::*;
 
-    /// A mistaken address or CA file is named at once, before any attempt to connect,
-    /// instead of being retried as an unreachable coordinator.
-    #[tokio::test(start_paused = true)]
-    async fn a_mistaken_address_or_ca_file_ends_the_worker_at_once() {
-        let cache = std::env::temp_dir().join(format!("brachyfit-address-{}", std::process::id()));
-        let settings = |coordinator: &str, ca: Option<&[u8]>| Settings {
+    /// A worker's settings for `coordinator`, retrying for five minutes.
+    fn probe(coordinator: &str, ca: Option<&[u8]>, cache: &std::path::Path) -> Settings {
+        Settings {
             coordinator: coordinator.into(),
             token: "token".into(),
             name: "probe".into(),
-            cache: cache.clone(),
+            cache: cache.to_path_buf(),
             max_tasks: 1,
             give_up_after: Duration::from_secs(300),
             max_backoff: Duration::from_secs(30),
             ca: ca.map(<[u8]>::to_vec),
             threads: 1,
-        };
+        }
+    }
+
+    /// A mistaken address or CA file is named at once, before any attempt to connect,
+    /// instead of being retried as an unreachable coordinator.
+    #[tokio::test(start_paused = true)]
+    async fn a_mistaken_address_or_ca_file_ends_the_worker_at_once() {
+        let cache = std::env::temp_dir().join(format!("brachyfit-address-{}", std::process::id()));
         for (coordinator, ca, want) in [
             ("head-node:7070", None, "needs its scheme, http:// or https://"),
             ("https://head-node:7070", None, "needs --ca-file"),
@@ -448,11 +452,11 @@ mod tests {
             ("http://head node:7070", None, "not an address"),
         ] {
             let started = tokio::time::Instant::now();
-            let error = format!("{:#}", run(settings(coordinator, ca), std::future::pending()).await.unwrap_err());
+            let error = format!("{:#}", run(probe(coordinator, ca, &cache), std::future::pending()).await.unwrap_err());
             assert!(error.contains(want) && !error.contains("giving up"), "{coordinator}: {error}");
             assert_eq!(started.elapsed(), Duration::ZERO, "{coordinator}: not retried");
         }
-        assert!(endpoint(&settings("http://127.0.0.1:7070", None)).is_ok());
+        assert!(endpoint(&probe("http://127.0.0.1:7070", None, &cache)).is_ok());
         let _ = std::fs::remove_dir_all(&cache);
     }
 
@@ -463,17 +467,7 @@ mod tests {
     async fn an_unreachable_coordinator_is_retried_with_capped_backoff_until_the_limit() {
         let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let cache = std::env::temp_dir().join(format!("brachyfit-backoff-{}", std::process::id()));
-        let settings = Settings {
-            coordinator: format!("http://127.0.0.1:{closed}"),
-            token: "token".into(),
-            name: "probe".into(),
-            cache: cache.clone(),
-            max_tasks: 1,
-            give_up_after: Duration::from_secs(300),
-            max_backoff: Duration::from_secs(30),
-            ca: None,
-            threads: 1,
-        };
+        let settings = probe(&format!("http://127.0.0.1:{closed}"), None, &cache);
         let started = tokio::time::Instant::now();
         let error = run(settings, std::future::pending()).await.unwrap_err();
         let waited = started.elapsed();
