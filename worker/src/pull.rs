@@ -139,7 +139,8 @@ enum SessionEnd {
 /// configuration (`--coordinator`, `--ca-file`), which trying again cannot mend.
 fn endpoint(settings: &Settings) -> Result<Endpoint> {
     let address = &settings.coordinator;
-    let tls = match address.split_once("://").map(|(scheme, _)| scheme) {
+    let scheme = address.split_once("://").map(|(scheme, _)| scheme.to_ascii_lowercase());
+    let tls = match scheme.as_deref() {
         Some("http") => false,
         Some("https") => true,
         _ => bail!("--coordinator {address}: the address needs its scheme, http:// or https://"),
@@ -457,6 +458,7 @@ mod tests {
             assert_eq!(started.elapsed(), Duration::ZERO, "{coordinator}: not retried");
         }
         assert!(endpoint(&probe("http://127.0.0.1:7070", None, &cache)).is_ok());
+        assert!(endpoint(&probe("HTTP://head-node:7070", None, &cache)).is_ok(), "a scheme's case does not matter");
         let _ = std::fs::remove_dir_all(&cache);
     }
 
