@@ -475,39 +475,46 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
         bail!("database {} has no run {run}", db.display());
     };
     let definition = store.problem(&row.problem).await?.with_context(|| format!("run {run}'s problem is missing"))?;
-    let space = ProblemSpec::from_json(&definition).with_context(|| format!("run {run}'s problem"))?.space()?;
+    let spec = ProblemSpec::from_json(&definition).with_context(|| format!("run {run}'s problem"))?;
+    // One column per objective: an external problem may have up to 16.
+    let objectives: String = (1..=spec.objectives()).map(|k| format!(",f{k}")).collect();
+    let row = |f: &[f64]| -> String { f.iter().map(|v| format!(",{v}")).collect() };
     let mut text = String::new();
     match what {
         "front" => {
             let state = store.latest_state(run).await?;
-            let mut pts: Vec<(f64, f64)> = state.archive().iter().map(|e| (e.objectives[0], e.objectives[1])).collect();
-            pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
-            text.push_str("f1,f2\n");
-            for (a, b) in pts {
-                text.push_str(&format!("{a},{b}\n"));
+            let mut pts: Vec<&[f64]> = state.archive().iter().map(|e| &e.objectives[..]).collect();
+            pts.sort_by(|a, b| {
+                a.iter()
+                    .zip(b.iter())
+                    .map(|(x, y)| x.total_cmp(y))
+                    .find(|o| o.is_ne())
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
+            text.push_str(&format!("{}\n", &objectives[1..]));
+            for f in pts {
+                text.push_str(&format!("{}\n", &row(f)[1..]));
             }
         }
         "evaluations" => {
+            let space = spec.space()?;
             let rows = store.evaluations(run, None).await?;
-            text.push_str("run,generation,index,status,f1,f2,violation,error,worker,attempt,seconds");
+            text.push_str(&format!("run,generation,index,status{objectives},violation,error,worker,attempt,seconds"));
             for p in space.params() {
                 text.push_str(&format!(",{}", p.name));
             }
             text.push_str(",details\n");
             for r in rows {
-                let (f1, f2) = r
-                    .objectives
-                    .as_ref()
-                    .map_or((String::new(), String::new()), |f| (f[0].to_string(), f[1].to_string()));
-                let err = r.error.unwrap_or_default().replace(['"', ',', '\n'], " ");
+                let f = r.objectives.as_deref().map_or_else(|| ",".repeat(spec.objectives()), row);
+                let err = r.error.unwrap_or_default().replace(['"', ',', '\n', '\r'], " ");
+                let worker = r.worker.replace(['"', ',', '\n', '\r'], " ");
                 text.push_str(&format!(
-                    "{},{},{},{},{f1},{f2},{},{err},{},{},{}",
+                    "{},{},{},{}{f},{},{err},{worker},{},{}",
                     r.run_id,
                     r.generation,
                     r.index,
                     r.status,
                     r.violation.map_or(String::new(), |v| v.to_string()),
-                    r.worker,
                     r.attempt,
                     r.seconds
                 ));

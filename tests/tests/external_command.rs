@@ -76,6 +76,42 @@ fn an_external_child_gives_the_built_in_front() {
     assert_eq!(bits(&front), bits(&reference_front(Kind::Zdt1, 6, 800, 3)));
 }
 
+/// A problem of three objectives is optimised and exported with all three: the front and
+/// every evaluation, one column per objective.
+#[test]
+fn three_objectives_are_exported_whole() {
+    let scratch = Scratch::new("external-three");
+    let d = Daemon::start(&scratch.0, 5_000);
+    let script = scratch.path("three.py");
+    std::fs::write(
+        &script,
+        r#"import json, sys
+for line in sys.stdin:
+    req = json.loads(line)
+    x = req["params"]
+    print(json.dumps({"id": req["id"], "objectives": [x[0], 1.0 - x[0] + x[1] ** 2, x[1] + x[2] ** 2]}), flush=True)
+"#,
+    )
+    .unwrap();
+    let mut def: serde_json::Value =
+        serde_json::from_str(&definition(vec!["python3".into(), script.display().to_string()], 3, 10.0)).unwrap();
+    def["objectives"] = 3.into();
+    submit(&d, &scratch, &def.to_string(), 150);
+    let _w = Worker::start(&d, &scratch.path("cache"), "three");
+    d.wait_finished(Duration::from_secs(120));
+    let front = d.export("front", &scratch.0);
+    let mut lines = front.lines();
+    assert_eq!(lines.next(), Some("f1,f2,f3"));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert!(!rows.is_empty() && rows.iter().all(|r| r.len() == 3), "{front}");
+    let evaluations = d.export("evaluations", &scratch.0);
+    let header = evaluations.lines().next().unwrap();
+    assert!(header.starts_with("run,generation,index,status,f1,f2,f3,violation,error,worker"), "{header}");
+    let second = evaluations.lines().nth(1).unwrap();
+    let f: Vec<f64> = second.split(',').skip(4).take(3).map(|v| v.parse().unwrap()).collect();
+    assert_eq!(f.len(), 3, "{second}");
+}
+
 #[test]
 fn a_crashing_or_hanging_child_fails_tasks_not_the_study() {
     let scratch = Scratch::new("external-faulty");

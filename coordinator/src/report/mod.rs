@@ -194,7 +194,9 @@ fn feasible(objectives: &[f64], violation: f64, improve_on: Option<&[f64]>) -> b
     outcome.improving_on(improve_on).class() == Class::Feasible
 }
 
-/// A folder name for each case: its name, made unique by its scene's digest if two differ.
+/// A folder name for each case: its name, made unique by its scene's digest where two
+/// cases' names come to the same folder (`patient 1` and `patient_1` as much as two scenes
+/// of one case).
 fn folders(cases: &[Case]) -> Vec<String> {
     let clean = |s: &str| -> String {
         s.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect()
@@ -202,7 +204,7 @@ fn folders(cases: &[Case]) -> Vec<String> {
     cases
         .iter()
         .map(|c| {
-            let shared = cases.iter().filter(|d| d.name == c.name).count() > 1;
+            let shared = cases.iter().filter(|d| clean(&d.name) == clean(&c.name)).count() > 1;
             if shared { format!("{}-{}", clean(&c.name), &c.scene[..8]) } else { clean(&c.name) }
         })
         .collect()
@@ -334,5 +336,32 @@ fn resimulate(evaluation: &Evaluation, s: &Solution, built_by: Option<&str>) -> 
             Resimulated { id: s.id, scored: Some(scored), reproduced, error: None }
         }
         Err(e) => Resimulated { id: s.id, scored: None, reproduced: false, error: Some(e) },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two cases whose names come to the same folder get their scenes' digests, so that
+    /// neither overwrites the other's files; a case alone keeps its name.
+    #[test]
+    fn cases_that_would_share_a_folder_are_told_apart_by_scene() {
+        let case = |name: &str, scene: &str| Case {
+            name: name.into(),
+            scene: scene.repeat(64),
+            bundle: Vec::new(),
+            runs: Vec::new(),
+            solutions: Vec::new(),
+            failed: 0,
+            seconds: Vec::new(),
+            stops: 0,
+        };
+        let cases =
+            [case("patient 1", "a"), case("patient_1", "b"), case("patient1", "c"), case("p1", "d"), case("p1", "e")];
+        assert_eq!(
+            folders(&cases),
+            ["patient_1-aaaaaaaa", "patient_1-bbbbbbbb", "patient1", "p1-dddddddd", "p1-eeeeeeee"]
+        );
     }
 }
