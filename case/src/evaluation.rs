@@ -27,6 +27,7 @@ use crate::simulate::{Outcome, Params, Stage, scene_fill, simulate};
 use crate::surface::{TriSurface, outer_wall};
 use crate::voxelize::voxelize;
 use brachyfit_common::outcome::Unscored;
+use brachyfit_common::problem::ProblemSpec;
 use brachyfit_fem::statics::StaticOptions;
 use brachyfit_fem::status::Status;
 use brachyfit_fem::sweep::SweepOptions;
@@ -47,6 +48,21 @@ pub struct Limits {
     pub wall_clock: Duration,
     /// Threads for the per-element terms: any number gives the same bits.
     pub threads: usize,
+}
+
+impl Limits {
+    /// A placement problem's bounds, with `threads` for the solve; `None` for any other
+    /// problem. The definition's timeout is checked when it is read (`ProblemSpec::space`).
+    pub fn of(spec: &ProblemSpec, threads: usize) -> Option<Limits> {
+        match spec {
+            ProblemSpec::Placement { iterations, timeout_seconds, .. } => Some(Limits {
+                iterations: *iterations,
+                wall_clock: Duration::from_secs_f64(*timeout_seconds),
+                threads: threads.max(1),
+            }),
+            _ => None,
+        }
+    }
 }
 
 /// A scene bundle with its targets prepared for scoring, evaluated any number of times.

@@ -477,8 +477,10 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
     let definition = store.problem(&row.problem).await?.with_context(|| format!("run {run}'s problem is missing"))?;
     let spec = ProblemSpec::from_json(&definition).with_context(|| format!("run {run}'s problem"))?;
     // One column per objective: an external problem may have up to 16.
-    let objectives: String = (1..=spec.objectives()).map(|k| format!(",f{k}")).collect();
-    let row = |f: &[f64]| -> String { f.iter().map(|v| format!(",{v}")).collect() };
+    let m = spec.objectives();
+    let header = (1..=m).map(|k| format!("f{k}")).collect::<Vec<_>>().join(",");
+    let row = |f: &[f64]| f.iter().map(f64::to_string).collect::<Vec<_>>().join(",");
+    let field = |s: &str| s.replace(['"', ',', '\n', '\r'], " ");
     let mut text = String::new();
     match what {
         "front" => {
@@ -491,25 +493,24 @@ pub async fn export(db: &Path, run: i64, what: &str, out: &Path) -> Result<()> {
                     .find(|o| o.is_ne())
                     .unwrap_or(std::cmp::Ordering::Equal)
             });
-            text.push_str(&format!("{}\n", &objectives[1..]));
+            text.push_str(&format!("{header}\n"));
             for f in pts {
-                text.push_str(&format!("{}\n", &row(f)[1..]));
+                text.push_str(&format!("{}\n", row(f)));
             }
         }
         "evaluations" => {
             let space = spec.space()?;
             let rows = store.evaluations(run, None).await?;
-            text.push_str(&format!("run,generation,index,status{objectives},violation,error,worker,attempt,seconds"));
+            text.push_str(&format!("run,generation,index,status,{header},violation,error,worker,attempt,seconds"));
             for p in space.params() {
                 text.push_str(&format!(",{}", p.name));
             }
             text.push_str(",details\n");
             for r in rows {
-                let f = r.objectives.as_deref().map_or_else(|| ",".repeat(spec.objectives()), row);
-                let err = r.error.unwrap_or_default().replace(['"', ',', '\n', '\r'], " ");
-                let worker = r.worker.replace(['"', ',', '\n', '\r'], " ");
+                let f = r.objectives.as_deref().map_or_else(|| ",".repeat(m - 1), row);
+                let (err, worker) = (field(&r.error.unwrap_or_default()), field(&r.worker));
                 text.push_str(&format!(
-                    "{},{},{},{}{f},{},{err},{worker},{},{}",
+                    "{},{},{},{},{f},{},{err},{worker},{},{}",
                     r.run_id,
                     r.generation,
                     r.index,

@@ -271,14 +271,7 @@ impl Admin for Shared {
             // first evaluation, since a worker that cannot prepare them ends (each of them
             // would, one after the other).
             let bytes = r.scene;
-            let limits = match &spec {
-                ProblemSpec::Placement { iterations, timeout_seconds, .. } => Some(Limits {
-                    iterations: *iterations,
-                    wall_clock: Duration::from_secs_f64(*timeout_seconds),
-                    threads: 1,
-                }),
-                _ => None,
-            };
+            let limits = Limits::of(&spec, 1);
             let bytes = tokio::task::spawn_blocking(move || {
                 let (bundle, _) = Bundle::from_file_bytes(&bytes, Some(&expected))?;
                 if let Some(limits) = limits {

@@ -42,14 +42,10 @@ pub fn for_problem(
     threads: usize,
 ) -> Result<Box<dyn Evaluator>, ProblemError> {
     match spec {
-        ProblemSpec::Placement { iterations, timeout_seconds, .. } => {
+        ProblemSpec::Placement { .. } => {
             spec.space()?;
             let bundle = scene.ok_or_else(|| ProblemError::Placement("the scene bundle is missing".into()))?;
-            let limits = brachyfit_case::evaluation::Limits {
-                iterations: *iterations,
-                wall_clock: Duration::from_secs_f64(*timeout_seconds),
-                threads: threads.max(1),
-            };
+            let limits = brachyfit_case::evaluation::Limits::of(spec, threads).expect("a placement");
             Ok(Box::new(Placement::new(bundle, limits).map_err(ProblemError::Placement)?))
         }
         ProblemSpec::Benchmark { problem, dims } => Ok(Box::new(BenchmarkEvaluator(Benchmark::new(*problem, *dims)?))),
