@@ -38,16 +38,14 @@ fn server_tls(tls: &Option<(PathBuf, PathBuf)>) -> Result<Option<tonic::transpor
 }
 
 /// A channel to a coordinator; `https://` addresses verify the server against `ca_file`.
+/// The address and the CA file are checked before connecting (`brachyfit_proto::endpoint`),
+/// so a mistake is named by its flag rather than reported as a failed connection.
 pub async fn channel(coordinator: &str, ca_file: Option<&Path>) -> Result<Channel> {
-    let mut endpoint = tonic::transport::Endpoint::from_shared(coordinator.to_string())
-        .with_context(|| format!("coordinator address {coordinator}"))?
-        .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true);
-    if let Some(ca) = ca_file {
-        let pem = std::fs::read(ca).with_context(|| format!("reading CA file {}", ca.display()))?;
-        let tls = tonic::transport::ClientTlsConfig::new().ca_certificate(tonic::transport::Certificate::from_pem(pem));
-        endpoint = endpoint.tls_config(tls).context("TLS configuration")?;
-    }
+    let pem = match ca_file {
+        Some(ca) => Some(std::fs::read(ca).with_context(|| format!("--ca-file: reading {}", ca.display()))?),
+        None => None,
+    };
+    let endpoint = brachyfit_proto::endpoint::endpoint(coordinator, pem.as_deref())?;
     endpoint.connect().await.with_context(|| format!("connecting to {coordinator}"))
 }
 

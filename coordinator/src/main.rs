@@ -143,7 +143,7 @@ enum Command {
         #[arg(long, default_value_t = problem::PLACEMENT_TIMEOUT_SECONDS)]
         timeout: f64,
         /// Threads for the solve (any number gives the same bits).
-        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=brachyfit_fem::parallel::MAX_THREADS))]
         threads: u64,
     },
     /// The report of a store's placement runs: per case, the fronts (PNG, SVG), five
@@ -160,7 +160,7 @@ enum Command {
         #[arg(long)]
         solution: Option<String>,
         /// Threads for simulating the selected solutions again (any number gives the same bits).
-        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=64))]
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..=brachyfit_fem::parallel::MAX_THREADS))]
         threads: Option<u64>,
     },
     /// Write a run's evaluations or final front as CSV.
@@ -377,7 +377,7 @@ enum Bench {
         #[arg(long)]
         clusters: Option<usize>,
         /// Threads for independent seeds (default: available cores).
-        #[arg(long)]
+        #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=brachyfit_fem::parallel::MAX_THREADS))]
         threads: Option<usize>,
     },
     /// The FEM engine's default solve on a procedural scene of the study's size (and
@@ -388,7 +388,7 @@ enum Bench {
         scale: Vec<f64>,
         #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
         repeats: u64,
-        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=brachyfit_fem::parallel::MAX_THREADS))]
         threads: u64,
         /// The external force on the vagina-uterus (N), `FX,FY,FZ`; the scene's own by default.
         /// Solves that crawl show up at some directions and not at others.

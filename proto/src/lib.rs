@@ -1,5 +1,7 @@
 //! The wire contract between the coordinator and its workers and operators, generated from
-//! `brachyfit/v1/brachyfit.proto`.
+//! `brachyfit/v1/brachyfit.proto`, and how a client reaches a coordinator (`endpoint`).
+
+pub mod endpoint;
 
 pub mod v1 {
     tonic::include_proto!("brachyfit.v1");

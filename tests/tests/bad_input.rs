@@ -63,6 +63,8 @@ fn bad_values_create_no_database() {
         "--scale: every multiple of the study's mesh must be from 0.05 to 16",
     );
     fails_with(&["bench", "sim", "--scale", "1,0.01"], "got 0.01");
+    fails_with(&["bench", "optimizer", "--threads", "0"], "'--threads <THREADS>': 0 is not in 1..=256");
+    fails_with(&["simulate", "--scene", missing, "--out", out, "--threads", "257"], "257 is not in 1..=256");
     fails_with(&["report", "--db", db, "--out", out], "does not exist");
     fails_with(&["report", "--db", db, "--out", out, "--solution", "1-2"], "RUN-GENERATION-INDEX");
     // A reader given an empty file says so, and leaves it empty rather than making a store of it.
@@ -75,6 +77,33 @@ fn bad_values_create_no_database() {
     assert!(!std::path::Path::new(out).exists(), "no output folder was created");
     assert!(!std::path::Path::new(db).exists(), "no database was created");
     assert!(!std::path::Path::new("x.csv").exists());
+}
+
+/// The operator's commands check the address and CA file before dialling, as workers do
+/// (`brachyfit_proto::endpoint`), and name the flag; port 9 is never dialled.
+#[test]
+fn a_mistaken_coordinator_address_or_ca_file_is_named_by_its_flag() {
+    let scratch = Scratch::new("bad-address");
+    let no_certificate = scratch.path("no-certificate.pem");
+    std::fs::write(&no_certificate, b"not a certificate\n").unwrap();
+    let no_certificate = no_certificate.to_str().unwrap();
+    let token = scratch.path("token");
+    std::fs::write(&token, b"a-token-of-twenty-chars\n").unwrap();
+    let token = token.to_str().unwrap();
+    fails_with(&["health", "--coordinator", "127.0.0.1:9"], "--coordinator 127.0.0.1:9: the address needs its scheme");
+    fails_with(&["health", "--coordinator", "https://127.0.0.1:9"], "an https:// address needs --ca-file");
+    fails_with(
+        &["health", "--coordinator", "https://127.0.0.1:9", "--ca-file", no_certificate],
+        "--ca-file: holds no PEM certificate",
+    );
+    fails_with(
+        &["status", "--coordinator", "http://127.0.0.1:9", "--token-file", token, "--ca-file", no_certificate],
+        "--ca-file is given, so the address should be https://",
+    );
+    fails_with(
+        &["status", "--coordinator", "https://127.0.0.1:9", "--token-file", token, "--ca-file", "missing.pem"],
+        "--ca-file: reading missing.pem",
+    );
 }
 
 #[test]

@@ -66,7 +66,7 @@ enum Command {
         ca_file: Option<PathBuf>,
         /// Threads for one simulation (any number gives the same bits): 1 with a worker per
         /// core; a Slurm task's CPUs (`SLURM_CPUS_PER_TASK`) with one worker per task.
-        #[arg(long, env = "BRACHYFIT_THREADS", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+        #[arg(long, env = "BRACHYFIT_THREADS", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=brachyfit_fem::parallel::MAX_THREADS))]
         threads: u64,
     },
     /// Evaluate a benchmark problem on JSON lines from standard input.
@@ -166,7 +166,7 @@ fn work(w: Work) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let ca = match ca_file.map(|p| std::fs::read(&p).map_err(|e| format!("reading CA file {}: {e}", p.display()))) {
+    let ca = match ca_file.map(|p| std::fs::read(&p).map_err(|e| format!("--ca-file: reading {}: {e}", p.display()))) {
         Some(Err(e)) => {
             eprintln!("error: {e}");
             return ExitCode::FAILURE;

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
+use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Request, Status};
 use tracing::{info, warn};
 
@@ -138,46 +138,7 @@ enum SessionEnd {
 /// The coordinator's endpoint, with TLS where the address asks for it; any error is one of
 /// configuration (`--coordinator`, `--ca-file`), which trying again cannot mend.
 fn endpoint(settings: &Settings) -> Result<Endpoint> {
-    let address = &settings.coordinator;
-    let scheme = address.split_once("://").map(|(scheme, _)| scheme.to_ascii_lowercase());
-    let tls = match scheme.as_deref() {
-        Some("http") => false,
-        Some("https") => true,
-        _ => bail!("--coordinator {address}: the address needs its scheme, http:// or https://"),
-    };
-    if tls && settings.ca.is_none() {
-        bail!("--coordinator {address}: an https:// address needs --ca-file, the CA certificate to verify it by");
-    }
-    if !tls && settings.ca.is_some() {
-        bail!("--coordinator {address}: --ca-file is given, so the address should be https://");
-    }
-    let channel = Endpoint::from_shared(address.clone())
-        .map_err(|e| anyhow!("--coordinator {address}: not an address ({e})"))?
-        .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true)
-        // A connection cut without a reset (a network partition, a NAT or firewall that
-        // forgets it, the coordinator's host gone) would leave every call hanging on it
-        // for good: HTTP/2 pings find it dead within 20 s, and the session reconnects.
-        .http2_keep_alive_interval(Duration::from_secs(10))
-        .keep_alive_timeout(Duration::from_secs(10))
-        .keep_alive_while_idle(true);
-    // tonic takes a file without certificates as an empty set of roots, which fails only
-    // at the handshake, as a coordinator that cannot be verified.
-    if let Some(pem) = &settings.ca {
-        use rustls_pki_types::{CertificateDer, pem::PemObject};
-        let mut certificates = CertificateDer::pem_slice_iter(pem);
-        match certificates.next() {
-            Some(Ok(_)) if certificates.all(|c| c.is_ok()) => {}
-            Some(Ok(_)) | Some(Err(_)) => bail!("--ca-file: a certificate in it is not valid PEM"),
-            None => bail!("--ca-file: holds no PEM certificate (-----BEGIN CERTIFICATE-----)"),
-        }
-    }
-    Ok(match &settings.ca {
-        Some(pem) => channel
-            .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))
-            .map_err(|e| anyhow!("--ca-file: not a usable CA certificate ({e})"))?,
-        None => channel,
-    })
+    Ok(brachyfit_proto::endpoint::endpoint(&settings.coordinator, settings.ca.as_deref())?)
 }
 
 async fn connect(settings: &Settings) -> Result<Client> {
@@ -435,30 +396,22 @@ mod tests {
         }
     }
 
-    /// A mistaken address or CA file is named at once, before any attempt to connect,
-    /// instead of being retried as an unreachable coordinator.
+    /// A mistaken address or CA file (`brachyfit_proto::endpoint` words each) ends the
+    /// worker at once, before any attempt to connect, instead of being retried as an
+    /// unreachable coordinator.
     #[tokio::test(start_paused = true)]
     async fn a_mistaken_address_or_ca_file_ends_the_worker_at_once() {
         let cache = std::env::temp_dir().join(format!("brachyfit-address-{}", std::process::id()));
         for (coordinator, ca, want) in [
             ("head-node:7070", None, "needs its scheme, http:// or https://"),
             ("https://head-node:7070", None, "needs --ca-file"),
-            ("http://head-node:7070", Some(&b"pem"[..]), "should be https://"),
             ("https://head-node:7070", Some(&b"not a certificate"[..]), "--ca-file: holds no PEM certificate"),
-            (
-                "https://head-node:7070",
-                Some(&b"-----BEGIN CERTIFICATE-----\n!!\n-----END CERTIFICATE-----\n"[..]),
-                "not valid PEM",
-            ),
-            ("http://head node:7070", None, "not an address"),
         ] {
             let started = tokio::time::Instant::now();
             let error = format!("{:#}", run(probe(coordinator, ca, &cache), std::future::pending()).await.unwrap_err());
             assert!(error.contains(want) && !error.contains("giving up"), "{coordinator}: {error}");
             assert_eq!(started.elapsed(), Duration::ZERO, "{coordinator}: not retried");
         }
-        assert!(endpoint(&probe("http://127.0.0.1:7070", None, &cache)).is_ok());
-        assert!(endpoint(&probe("HTTP://head-node:7070", None, &cache)).is_ok(), "a scheme's case does not matter");
         let _ = std::fs::remove_dir_all(&cache);
     }
 
