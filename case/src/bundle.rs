@@ -177,6 +177,20 @@ impl Bundle {
             return Err(format!("scene format '{}', this brachyfit reads '{FORMAT}'", bundle.format));
         }
         bundle.scene.validate().map_err(|e| format!("invalid scene: {e}"))?;
+        // Bodies name the files written of them (`NAME-start.vtu`): a name must stay in the
+        // folder it is written to, and two bodies must not write one file.
+        let names: Vec<&str> = bundle.scene.bodies.iter().map(|b| b.name.as_str()).collect();
+        for (k, name) in names.iter().enumerate() {
+            let plain = |c: char| c.is_ascii_alphanumeric() || "-_.".contains(c);
+            if name.is_empty() || name.starts_with('.') || !name.chars().all(plain) || name.len() > 64 {
+                return Err(format!(
+                    "a body is named {name:?}: a name is 1 to 64 letters, digits, '-', '_' and '.', not starting with '.'"
+                ));
+            }
+            if names[..k].contains(name) {
+                return Err(format!("two bodies are named {name:?}"));
+            }
+        }
         if bundle.scene.bodies.len() != 2 || bundle.padding.len() != 4 {
             return Err(format!(
                 "a placement scene has 2 bodies (vagina-uterus, bladder) and 4 padding centres, this one {} and {}",
@@ -286,6 +300,20 @@ mod tests {
                 .collect::<Vec<_>>()
         };
         assert_eq!(bits(&read.scene), bits(&b.scene));
+        // A body's name becomes a file name: one that leaves the folder, or two alike, is refused.
+        for (first, want) in [
+            ("../../escape", "a body is named \"../../escape\""),
+            ("/tmp/x", "a body is named \"/tmp/x\""),
+            ("", "a body is named \"\""),
+            ("bladder", "two bodies are named \"bladder\""),
+        ] {
+            let mut renamed = b.clone();
+            renamed.scene.bodies[0].name = first.into();
+            let other = dir.join("renamed.bfs");
+            renamed.write(&other).unwrap();
+            let e = Bundle::read(&other, None).unwrap_err().to_string();
+            assert!(e.contains(want), "{first:?}: {e}");
+        }
         let wrong = Bundle::read(&path, Some("00")).unwrap_err().to_string();
         assert!(wrong.contains("scene.bfs") && wrong.contains("expected 00"), "{wrong}");
         std::fs::write(&path, b"not gzip").unwrap();

@@ -124,7 +124,7 @@ impl Case {
                 check_rigid(&m).map_err(|e| error(&toml_path, format!("[transform] matrix {e}")))?;
                 m
             }
-            (None, Some(f)) => read_itk(&at(f)).map_err(|e| error(&at(f), e.to_string()))?,
+            (None, Some(f)) => read_itk(&at(f), file.convention).map_err(|e| error(&at(f), e.to_string()))?,
             _ => return Err(error(&toml_path, "[transform] needs exactly one of `matrix` and `file`")),
         };
         let applicator_path = at(&file.applicator.surface);
@@ -146,6 +146,15 @@ impl Case {
                 return Err(error(
                     &toml_path,
                     format!("[centreline] {name} needs at least 2 points, has {}", line.len()),
+                ));
+            }
+            // A line of one repeated point has no direction to hollow the organ along.
+            let points: Vec<Vector3<f64>> = line.iter().map(|&p| Vector3::from(p)).collect();
+            let length = crate::hollow::length(&points);
+            if length < 1.0 {
+                return Err(error(
+                    &toml_path,
+                    format!("[centreline] {name} is {length} mm long: its points are (nearly) one point"),
                 ));
             }
         }
@@ -242,6 +251,10 @@ pub(crate) mod tests {
         fixture(&dir);
         with("convention", "convension");
         expect_error(&dir, "case.toml", &["convension"]);
+        // A centreline of one point, repeated.
+        let uterus = toml.lines().find(|l| l.starts_with("uterus = ")).unwrap();
+        with(uterus, "uterus = [[1, 2, 3], [1, 2, 3]]");
+        expect_error(&dir, "case.toml", &["[centreline] uterus is 0 mm long"]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

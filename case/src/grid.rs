@@ -46,8 +46,14 @@ pub enum GridError {
     Empty([usize; 3]),
     #[error("grid of {0:?} voxels is too large (over 2^28, {MAX_VOXELS})")]
     TooLarge([usize; 3]),
-    #[error("grid affine is not invertible or not finite")]
+    #[error("grid affine (the voxel-to-world map, its origin too) holds a number that is not finite")]
+    NotFinite,
+    #[error("grid affine is not invertible")]
     Singular,
+    #[error("grid origin {0:?} is over 10 m from the world's")]
+    Origin([f64; 3]),
+    #[error("grid voxels of {0:?} mm: each edge must be from 0.01 to 100 mm")]
+    VoxelSize([f64; 3]),
     #[error("grid affine's last row is not (0, 0, 0, 1)")]
     NotAffine,
 }
@@ -67,12 +73,26 @@ impl Grid {
         if self.dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).is_none_or(|n| n > MAX_VOXELS) {
             return Err(GridError::TooLarge(self.dims));
         }
+        if !self.affine.iter().all(|v| v.is_finite()) {
+            return Err(GridError::NotFinite);
+        }
         if self.affine.row(3) != nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0) {
             return Err(GridError::NotAffine);
         }
         let linear = self.linear();
-        if !linear.iter().all(|v| v.is_finite()) || linear.determinant().abs() < 1e-12 {
+        if linear.determinant().abs() < 1e-12 {
             return Err(GridError::Singular);
+        }
+        // A scan's voxels are tenths of a millimetre to centimetres. Outside these bounds a
+        // header is wrong, and sizes computed from it (the isosurface's samples, the
+        // meshing's box) overflow or are not finite.
+        let origin: [f64; 3] = std::array::from_fn(|r| self.affine[(r, 3)]);
+        if !origin.iter().all(|v| v.abs() <= 1e4) {
+            return Err(GridError::Origin(origin));
+        }
+        let edges = self.spacing();
+        if !edges.iter().all(|e| (0.01..=100.0).contains(e)) {
+            return Err(GridError::VoxelSize(edges));
         }
         Ok(())
     }
@@ -190,6 +210,17 @@ mod tests {
         g.dims = [4, 4, 4];
         g.affine[(1, 1)] = 0.0;
         assert_eq!(g.validate(), Err(GridError::Singular));
+        g.affine[(1, 1)] = 1.0;
+        g.validate().unwrap();
+        g.affine[(2, 3)] = f64::NAN;
+        assert_eq!(g.validate(), Err(GridError::NotFinite), "a NaN origin");
+        g.affine[(2, 3)] = -2e4;
+        assert!(matches!(g.validate(), Err(GridError::Origin(_))), "20 m away");
+        g.affine[(2, 3)] = 0.0;
+        g.affine[(0, 0)] = 1e20;
+        assert_eq!(g.validate(), Err(GridError::VoxelSize([1e20, 1.0, 1.0])));
+        g.affine[(0, 0)] = 0.001;
+        assert_eq!(g.validate(), Err(GridError::VoxelSize([0.001, 1.0, 1.0])));
     }
 
     #[test]

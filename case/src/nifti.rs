@@ -58,6 +58,9 @@ pub fn header_affine(h: &NiftiHeader) -> Option<Matrix4<f64>> {
     None
 }
 
+/// The most bytes of header extensions a label map may carry (the reader holds them all).
+const MAX_EXTENSION_BYTES: f32 = (64 << 20) as f32;
+
 /// Reads a label map into the world frame of `convention`. Labels must be non-negative
 /// integers below 65,536 (float files holding such values are accepted).
 pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, FileError> {
@@ -67,11 +70,40 @@ pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, File
     scalar_voxels(&header).map_err(|p| error(path, p))?;
     millimetres(&header).map_err(|p| error(path, p))?;
     let dims = spatial_dims(&header).map_err(|p| error(path, p))?;
+    // Voxels are read as slope x value + intercept: a NaN would make every label NaN, and
+    // the error would name a voxel rather than the header.
+    if !(header.scl_slope.is_finite() && header.scl_inter.is_finite()) {
+        return Err(error(
+            path,
+            format!("header's scaling (scl_slope {}, scl_inter {}) is not finite", header.scl_slope, header.scl_inter),
+        ));
+    }
+    let single_file = &header.magic == b"n+1\0";
+    if single_file && !(352.0..=352.0 + MAX_EXTENSION_BYTES).contains(&header.vox_offset) {
+        return Err(error(
+            path,
+            format!("header's vox_offset {} is not from 352 to 352 + 64 MiB of extensions", header.vox_offset),
+        ));
+    }
     let ras = header_affine(&header)
         .ok_or_else(|| error(path, "has neither an sform nor a qform (both codes 0): its orientation is unknown"))?;
     let grid = Grid { dims, affine: convention.from_ras() * ras };
     grid.validate().map_err(|e| error(path, e.to_string()))?;
     let object = ReaderOptions::new().read_file(path).map_err(|e| error(path, describe(e)))?;
+    // The reader takes the voxels to follow the extensions; the standard lets padding
+    // come between them, which the reader would take for voxels, every label shifted.
+    let data_start = 352 + object.extensions().bytes_on_disk();
+    if single_file && data_start as f32 != header.vox_offset {
+        return Err(error(
+            path,
+            format!(
+                "its voxels start at byte {} (vox_offset), after {} bytes of padding this reader cannot skip; \
+                 save it again without padding (as nibabel, ITK or 3D Slicer do)",
+                header.vox_offset,
+                header.vox_offset - data_start as f32
+            ),
+        ));
+    }
     use ::nifti::IntoNdArray;
     let data = object.into_volume().into_ndarray::<f64>().map_err(|e| error(path, describe(e)))?;
     // Further dimensions are all 1 (checked above), missing ones count as 1.
@@ -359,6 +391,19 @@ mod tests {
             (123, &[3u8][..], "in micrometres"),
             // 2,048^3 voxels claimed by a file of a few kB: refused from the header alone.
             (42, &[0u8, 8, 0, 8, 0, 8][..], "[2048, 2048, 2048] voxels is too large"),
+            // vox_offset (108): past any extensions a label map has, or with padding before
+            // the voxels that the reader would take for labels.
+            (108, &1e30f32.to_le_bytes()[..], "is not from 352 to 352 + 64 MiB of extensions"),
+            (108, &300f32.to_le_bytes()[..], "vox_offset 300 is not from 352"),
+            (108, &400f32.to_le_bytes()[..], "after 48 bytes of padding this reader cannot skip"),
+            // A NaN scale (scl_slope, 112).
+            (112, &f32::NAN.to_le_bytes()[..], "scaling (scl_slope NaN, scl_inter"),
+            // A NaN origin (the sform's offsets, 280 + 12, 16 bytes apart).
+            (
+                292,
+                &f32::NAN.to_le_bytes()[..],
+                "(the voxel-to-world map, its origin too) holds a number that is not finite",
+            ),
         ] {
             let e = patched(offset, value);
             assert!(e.contains("cut.nii") && e.contains(expect), "{expect}: {e}");

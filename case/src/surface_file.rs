@@ -1,6 +1,7 @@
 //! Rigid surfaces from files: the applicator exported from the planning system, as STL
-//! (binary or ASCII) or Wavefront OBJ. STL is a triangle soup; its corners are welded by
-//! exact coordinates (stl_io does), so a watertight export reads as a closed surface.
+//! (binary or ASCII) or Wavefront OBJ. Both are welded by exact coordinates (stl_io does
+//! it for STL's triangle soup, this module for OBJ's objects and groups), so a watertight
+//! export reads as a closed surface.
 
 use crate::file::{FileError, error, write_atomically};
 use crate::surface::TriSurface;
@@ -20,17 +21,42 @@ pub fn read(path: &Path) -> Result<TriSurface, FileError> {
             }
         }
         Some("obj") => {
-            let options = tobj::LoadOptions { triangulate: true, single_index: true, ..Default::default() };
+            // One index per position: with `single_index` tobj would copy a corner for each
+            // normal or texture coordinate it has, and a watertight export with flat normals
+            // would read as open.
+            let options = tobj::LoadOptions { triangulate: true, single_index: false, ..Default::default() };
+            let file = std::fs::File::open(path).map_err(|e| error(path, e.to_string()))?;
+            // Materials say nothing about a surface's shape; a `mtllib` line is not followed
+            // (it may name any file, `/dev/zero` or a pipe among them).
             let (models, _) =
-                tobj::load_obj(path, &options).map_err(|e| error(path, format!("not a readable OBJ file: {e}")))?;
+                tobj::load_obj_buf(&mut std::io::BufReader::new(file), &options, |_| Ok(Default::default()))
+                    .map_err(|e| error(path, format!("not a readable OBJ file: {e}")))?;
+            // tobj numbers each object's or group's corners on its own: corners are welded
+            // by exact coordinates across them, as STL's are.
             let mut s = TriSurface::default();
+            let mut index: std::collections::HashMap<[u64; 3], u32> = std::collections::HashMap::new();
             for m in models {
-                let offset = s.vertices.len() as u32;
-                s.vertices.extend(
-                    m.mesh.positions.chunks_exact(3).map(|p| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
-                );
-                s.triangles
-                    .extend(m.mesh.indices.chunks_exact(3).map(|t| [t[0] + offset, t[1] + offset, t[2] + offset]));
+                let corners: Vec<u32> = m
+                    .mesh
+                    .positions
+                    .chunks_exact(3)
+                    .map(|p| {
+                        let v = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                        // -0 and 0 are one coordinate.
+                        let key = [v.x + 0.0, v.y + 0.0, v.z + 0.0].map(f64::to_bits);
+                        *index.entry(key).or_insert_with(|| {
+                            s.vertices.push(v);
+                            s.vertices.len() as u32 - 1
+                        })
+                    })
+                    .collect();
+                for t in m.mesh.indices.chunks_exact(3) {
+                    let corner = |i: u32| corners.get(i as usize).copied();
+                    match (corner(t[0]), corner(t[1]), corner(t[2])) {
+                        (Some(a), Some(b), Some(c)) => s.triangles.push([a, b, c]),
+                        _ => return Err(error(path, "a face names a vertex the file does not have")),
+                    }
+                }
             }
             s
         }
@@ -84,8 +110,31 @@ mod tests {
         for t in &s.triangles {
             obj += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
         }
-        std::fs::write(dir.join("a.obj"), obj).unwrap();
+        std::fs::write(dir.join("a.obj"), &obj).unwrap();
         read(&dir.join("a.obj")).unwrap().check_outward().unwrap();
+        // As modelling tools export it: flat normals, two groups, and a material library
+        // (here one that would never end if it were read).
+        let mut exported = String::from("mtllib /dev/zero\n");
+        for p in &s.vertices {
+            exported += &format!("v {} {} {}\n", p.x, p.y, p.z);
+        }
+        for (k, t) in s.triangles.iter().enumerate() {
+            if k == 0 || k == s.triangles.len() / 2 {
+                exported += &format!("g part{k}\nusemtl m{k}\n");
+            }
+            let n = (s.vertices[t[1] as usize] - s.vertices[t[0] as usize])
+                .cross(&(s.vertices[t[2] as usize] - s.vertices[t[0] as usize]))
+                .normalize();
+            exported += &format!("vn {} {} {}\n", n.x, n.y, n.z);
+            exported += &format!("f {}//{} {}//{} {}//{}\n", t[0] + 1, k + 1, t[1] + 1, k + 1, t[2] + 1, k + 1);
+        }
+        std::fs::write(dir.join("exported.obj"), exported).unwrap();
+        let welded = read(&dir.join("exported.obj")).unwrap();
+        welded.check_outward().unwrap();
+        assert_eq!((welded.vertices.len(), welded.triangles.len()), (s.vertices.len(), s.triangles.len()));
+        std::fs::write(dir.join("short.obj"), "v 0 0 0\nv 1 0 0\nf 1 2 3\n").unwrap();
+        let e = read(&dir.join("short.obj")).unwrap_err().to_string();
+        assert!(e.contains("short.obj"), "{e}");
         let e = read(&dir.join("a.ply")).unwrap_err().to_string();
         assert!(e.contains("a.ply") && e.contains(".stl or .obj"), "{e}");
         std::fs::write(dir.join("bad.stl"), b"solid x\nfacet oops").unwrap();

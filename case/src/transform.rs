@@ -3,10 +3,12 @@
 //!
 //! ITK files hold the transform that resamples the moving image onto the fixed one, so it
 //! maps fixed-frame points to moving-frame points; with the planning scan fixed and the
-//! diagnostic scan moving (the study's registration), the organs move by its inverse. A
+//! diagnostic scan moving (the study's registration), the organs move by its inverse. ITK's
+//! world is always LPS, so in an RAS case the file's transform is carried into RAS. A
 //! registration that scaled or sheared would deform the organs before the simulation does,
 //! so anything but a rotation and a translation is refused.
 
+use crate::grid::Convention;
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 use std::path::Path;
 
@@ -45,11 +47,11 @@ pub fn apply(m: &Matrix4<f64>, p: &Vector3<f64>) -> Vector3<f64> {
 }
 
 /// Reads an ITK transform file (`.tfm`/`.txt`, as 3D Slicer saves linear transforms) and
-/// returns the map from the moving frame to the fixed frame: the inverse of the file's.
-/// Knows `AffineTransform`, `MatrixOffsetTransformBase`, `Euler3DTransform`,
-/// `VersorRigid3DTransform` and `Rigid3DTransform` (double, 3-D), with a centre in
-/// `FixedParameters`.
-pub fn read_itk(path: &Path) -> Result<Matrix4<f64>, TransformError> {
+/// returns the map from the moving frame to the fixed frame (the inverse of the file's) in
+/// the world of `convention`. Knows `AffineTransform`, `MatrixOffsetTransformBase`,
+/// `Euler3DTransform`, `VersorRigid3DTransform` and `Rigid3DTransform` (double, 3-D), with a
+/// centre in `FixedParameters`.
+pub fn read_itk(path: &Path, convention: Convention) -> Result<Matrix4<f64>, TransformError> {
     let file = |p: String| TransformError::File(format!("{}: {p}", path.display()));
     let text = std::fs::read_to_string(path).map_err(|e| file(e.to_string()))?;
     let field = |name: &str| text.lines().find_map(|l| l.trim().strip_prefix(name).map(str::trim));
@@ -62,11 +64,13 @@ pub fn read_itk(path: &Path) -> Result<Matrix4<f64>, TransformError> {
             .collect()
     };
     let p = numbers("Parameters:")?;
-    let centre = match numbers("FixedParameters:") {
-        Ok(c) if c.len() == 3 => Vector3::new(c[0], c[1], c[2]),
-        Ok(c) if c.is_empty() => Vector3::zeros(),
-        Ok(c) => return Err(file(format!("FixedParameters has {} values, not 3", c.len()))),
-        Err(_) => Vector3::zeros(),
+    // No centre is the origin; a centre that does not parse is an error, not the origin,
+    // which would move the organs by (I - R) c without a word.
+    let centre = match field("FixedParameters:").map(|_| numbers("FixedParameters:")).transpose()? {
+        Some(c) if c.len() == 3 => Vector3::new(c[0], c[1], c[2]),
+        Some(c) if c.is_empty() => Vector3::zeros(),
+        Some(c) => return Err(file(format!("FixedParameters has {} values, not 3", c.len()))),
+        None => Vector3::zeros(),
     };
     let need = |n: usize| {
         if p.len() == n { Ok(()) } else { Err(file(format!("{kind} needs {n} parameters, has {}", p.len()))) }
@@ -101,7 +105,16 @@ pub fn read_itk(path: &Path) -> Result<Matrix4<f64>, TransformError> {
     m.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
     m.fixed_view_mut::<3, 1>(0, 3).copy_from(&(centre + t - r * centre));
     check_rigid(&m).map_err(|e| file(format!("the transform {e}")))?;
-    m.try_inverse().ok_or_else(|| file("the transform is singular".into()))
+    let lps = m.try_inverse().ok_or_else(|| file("the transform is singular".into()))?;
+    // From ITK's LPS into an RAS case's world and back: the flip of the first two axes,
+    // its own inverse.
+    Ok(match convention {
+        Convention::Lps => lps,
+        Convention::Ras => {
+            let flip = Convention::Lps.from_ras();
+            flip * lps * flip
+        }
+    })
 }
 
 #[cfg(test)]
@@ -130,7 +143,7 @@ mod tests {
         let affine = "#Insight Transform File V1.0\n#Transform 0\nTransform: AffineTransform_double_3_3\n\
             Parameters: 0 -1 0 1 0 0 0 0 1 5 0 0\nFixedParameters: 10 0 0\n";
         std::fs::write(dir.join("a.tfm"), affine).unwrap();
-        let m = read_itk(&dir.join("a.tfm")).unwrap();
+        let m = read_itk(&dir.join("a.tfm"), Convention::Lps).unwrap();
         // Fixed (10, 1, 0) -> R (0, 1, 0) + c + t = (-1, 0, 0) + (10, 0, 0) + (5, 0, 0) = (14, 0, 0).
         let back = apply(&m, &Vector3::new(14.0, 0.0, 0.0));
         assert!((back - Vector3::new(10.0, 1.0, 0.0)).norm() < 1e-12, "{back}");
@@ -140,15 +153,44 @@ mod tests {
             std::f64::consts::FRAC_1_SQRT_2
         );
         std::fs::write(dir.join("v.tfm"), versor).unwrap();
-        assert!((read_itk(&dir.join("v.tfm")).unwrap() - m).abs().max() < 1e-12);
+        assert!((read_itk(&dir.join("v.tfm"), Convention::Lps).unwrap() - m).abs().max() < 1e-12);
         let euler = "Transform: Euler3DTransform_double_3_3\nParameters: 0 0 1.5707963267948966 5 0 0\nFixedParameters: 10 0 0\n";
         std::fs::write(dir.join("e.tfm"), euler).unwrap();
-        assert!((read_itk(&dir.join("e.tfm")).unwrap() - m).abs().max() < 1e-12);
+        assert!((read_itk(&dir.join("e.tfm"), Convention::Lps).unwrap() - m).abs().max() < 1e-12);
         let sheared =
             "Transform: AffineTransform_double_3_3\nParameters: 1 0.2 0 0 1 0 0 0 1 0 0 0\nFixedParameters: 0 0 0\n";
         std::fs::write(dir.join("s.tfm"), sheared).unwrap();
-        let e = read_itk(&dir.join("s.tfm")).unwrap_err().to_string();
+        let e = read_itk(&dir.join("s.tfm"), Convention::Lps).unwrap_err().to_string();
         assert!(e.contains("s.tfm") && e.contains("not rigid"), "{e}");
+        let centre =
+            "Transform: AffineTransform_double_3_3\nParameters: 1 0 0 0 1 0 0 0 1 0 0 0\nFixedParameters: 0 x 0\n";
+        std::fs::write(dir.join("c.tfm"), centre).unwrap();
+        let e = read_itk(&dir.join("c.tfm"), Convention::Lps).unwrap_err().to_string();
+        assert!(e.contains("'FixedParameters:' holds 'x', not a number"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// An ITK file is in LPS whatever the case's convention: read into an RAS case, it
+    /// moves every point as it moves that point's LPS twin.
+    #[test]
+    fn an_itk_file_moves_an_ras_case_as_it_moves_lps() {
+        let dir = std::env::temp_dir().join(format!("brachyfit-tfm-ras-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let euler =
+            "Transform: Euler3DTransform_double_3_3\nParameters: 0.3 -0.2 0.5 4 -7 11\nFixedParameters: 10 -20 30\n";
+        std::fs::write(dir.join("e.tfm"), euler).unwrap();
+        let lps = read_itk(&dir.join("e.tfm"), Convention::Lps).unwrap();
+        let ras = read_itk(&dir.join("e.tfm"), Convention::Ras).unwrap();
+        let twin = |p: Vector3<f64>| Vector3::new(-p.x, -p.y, p.z);
+        for p in [Vector3::new(0.0, 0.0, 0.0), Vector3::new(12.0, -5.0, 40.0), Vector3::new(-30.0, 60.0, -8.0)] {
+            let moved = twin(apply(&lps, &twin(p)));
+            assert!((apply(&ras, &p) - moved).norm() < 1e-12, "{p}: {} against {moved}", apply(&ras, &p));
+        }
+        // A translation's first two components change sign: the fault this test was written for.
+        let shift = "Transform: AffineTransform_double_3_3\nParameters: 1 0 0 0 1 0 0 0 1 1 2 3\n";
+        std::fs::write(dir.join("t.tfm"), shift).unwrap();
+        let ras = read_itk(&dir.join("t.tfm"), Convention::Ras).unwrap();
+        assert!((apply(&ras, &Vector3::zeros()) - Vector3::new(1.0, 2.0, -3.0)).norm() < 1e-12);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

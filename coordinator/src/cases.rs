@@ -52,7 +52,13 @@ pub fn prepare(dir: &Path, out: &Path, export: Option<&Path>, resolution: f64) -
     if let Some(e) = export {
         write_export(&bundle, e)?;
     }
-    let digest = bundle.write(out)?;
+    // The export did not exist before (refused above), so it is ours to take back when the
+    // scene it goes with cannot be written.
+    let digest = bundle.write(out).inspect_err(|_| {
+        if let Some(e) = export {
+            let _ = std::fs::remove_dir_all(e);
+        }
+    })?;
     let r = &bundle.report;
     println!("scene {} from case {} ({digest})", out.display(), bundle.case);
     for (name, q, fixed, dropped) in [

@@ -210,6 +210,24 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
         assert!(!refused.status.success() && stderr.contains(expect), "{stderr}");
         assert!(!export.exists(), "nothing exported");
     }
+    // A scene that cannot be written once the meshing is done (its folder would be inside a
+    // file) takes its export with it.
+    let unwritable = case.join("case.toml").join("scene.bundle");
+    let refused = run(
+        "brachyfit",
+        &[
+            "prepare",
+            "--case",
+            case.to_str().unwrap(),
+            "--out",
+            unwritable.to_str().unwrap(),
+            "--export",
+            export.to_str().unwrap(),
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && stderr.contains("scene.bundle"), "{stderr}");
+    assert!(!export.exists(), "the export went with the scene");
     let scene = scratch.path("scene.bundle");
     let prepared =
         last_json(&run("brachyfit", &["prepare", "--case", case.to_str().unwrap(), "--out", scene.to_str().unwrap()]));
