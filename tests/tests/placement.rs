@@ -191,43 +191,21 @@ fn the_default_phantom_prepares_into_a_scene_that_workers_calibrate() {
     }
 
     // An --out that cannot be the scene is refused before the meshing, and before an
-    // export is written without it.
+    // export is written without it; a scene that cannot be written once the meshing is done
+    // (its folder would be inside a file) takes its export with it.
     let export = scratch.path("export");
-    for (out, expect) in [(scratch.0.clone(), "is a folder"), (export.clone(), "both --out and --export")] {
-        let refused = run(
-            "brachyfit",
-            &[
-                "prepare",
-                "--case",
-                case.to_str().unwrap(),
-                "--out",
-                out.to_str().unwrap(),
-                "--export",
-                export.to_str().unwrap(),
-            ],
-        );
+    let unwritable = case.join("case.toml").join("scene.bundle");
+    for (out, expect) in [
+        (scratch.0.clone(), "is a folder"),
+        (export.clone(), "both --out and --export"),
+        (unwritable, "case.toml/scene.bundle"),
+    ] {
+        let (case, out, export) = (case.to_str().unwrap(), out.to_str().unwrap(), export.to_str().unwrap());
+        let refused = run("brachyfit", &["prepare", "--case", case, "--out", out, "--export", export]);
         let stderr = String::from_utf8_lossy(&refused.stderr);
         assert!(!refused.status.success() && stderr.contains(expect), "{stderr}");
-        assert!(!export.exists(), "nothing exported");
+        assert!(!std::path::Path::new(export).exists(), "{expect}: nothing exported");
     }
-    // A scene that cannot be written once the meshing is done (its folder would be inside a
-    // file) takes its export with it.
-    let unwritable = case.join("case.toml").join("scene.bundle");
-    let refused = run(
-        "brachyfit",
-        &[
-            "prepare",
-            "--case",
-            case.to_str().unwrap(),
-            "--out",
-            unwritable.to_str().unwrap(),
-            "--export",
-            export.to_str().unwrap(),
-        ],
-    );
-    let stderr = String::from_utf8_lossy(&refused.stderr);
-    assert!(!refused.status.success() && stderr.contains("scene.bundle"), "{stderr}");
-    assert!(!export.exists(), "the export went with the scene");
     let scene = scratch.path("scene.bundle");
     let prepared =
         last_json(&run("brachyfit", &["prepare", "--case", case.to_str().unwrap(), "--out", scene.to_str().unwrap()]));
