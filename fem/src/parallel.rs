@@ -12,8 +12,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 static THREADS: AtomicUsize = AtomicUsize::new(1);
 
-/// The most threads any command takes for a simulation (`--threads`). More than four gain
-/// nothing (`available`), but a Slurm task's CPUs may be passed on as they are.
+/// The most threads any command takes (`--threads`, for a simulation or for a benchmark's
+/// seeds). More than four gain a simulation nothing (`available`), but a Slurm task's CPUs
+/// may be passed on as they are.
 pub const MAX_THREADS: u64 = 256;
 
 /// Below this many items a second thread costs more than it saves.
