@@ -93,6 +93,15 @@ pub fn read_labels(path: &Path, convention: Convention) -> Result<LabelMap, File
     // The reader takes the voxels to follow the extensions; the standard lets padding
     // come between them, which the reader would take for voxels, every label shifted.
     let data_start = 352 + object.extensions().bytes_on_disk();
+    if single_file && (data_start as f32) > header.vox_offset {
+        return Err(error(
+            path,
+            format!(
+                "its extensions end at byte {data_start}, past its voxels' start (vox_offset {})",
+                header.vox_offset
+            ),
+        ));
+    }
     if single_file && data_start as f32 != header.vox_offset {
         return Err(error(
             path,

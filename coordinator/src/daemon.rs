@@ -41,10 +41,7 @@ fn server_tls(tls: &Option<(PathBuf, PathBuf)>) -> Result<Option<tonic::transpor
 /// The address and the CA file are checked before connecting (`brachyfit_proto::endpoint`),
 /// so a mistake is named by its flag rather than reported as a failed connection.
 pub async fn channel(coordinator: &str, ca_file: Option<&Path>) -> Result<Channel> {
-    let pem = match ca_file {
-        Some(ca) => Some(std::fs::read(ca).with_context(|| format!("--ca-file: reading {}", ca.display()))?),
-        None => None,
-    };
+    let pem = ca_file.map(brachyfit_proto::endpoint::read_ca_file).transpose()?;
     let endpoint = brachyfit_proto::endpoint::endpoint(coordinator, pem.as_deref())?;
     endpoint.connect().await.with_context(|| format!("connecting to {coordinator}"))
 }

@@ -22,6 +22,12 @@ impl std::fmt::Display for Mistake {
 
 impl std::error::Error for Mistake {}
 
+/// The CA certificate file's bytes (PEM), for `endpoint`; read once by a worker, which
+/// reconnects with them.
+pub fn read_ca_file(path: &std::path::Path) -> Result<Vec<u8>, Mistake> {
+    std::fs::read(path).map_err(|e| Mistake(format!("--ca-file: reading {}: {e}", path.display())))
+}
+
 /// The endpoint for `address`, verified by the CA certificate `ca` (PEM) if given: an
 /// `https://` address needs one and an `http://` address takes none.
 pub fn endpoint(address: &str, ca: Option<&[u8]>) -> Result<Endpoint, Mistake> {

@@ -166,7 +166,7 @@ fn work(w: Work) -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    let ca = match ca_file.map(|p| std::fs::read(&p).map_err(|e| format!("--ca-file: reading {}: {e}", p.display()))) {
+    let ca = match ca_file.map(|p| brachyfit_proto::endpoint::read_ca_file(&p)) {
         Some(Err(e)) => {
             eprintln!("error: {e}");
             return ExitCode::FAILURE;
