@@ -3,7 +3,9 @@
 //! The voxel-to-world affine is read as nibabel reads it: the sform when its code is set,
 //! else the qform; a file with neither has no stated orientation and is refused rather than
 //! guessed (tools disagree on the fallback). Written files carry both, equal, so ITK (which
-//! may prefer the qform) and nibabel agree on them.
+//! may prefer the qform) and nibabel agree on them, unless the grid is sheared: a qform
+//! cannot hold a shear, so there it is the nearest rotation and ITK places the voxels
+//! otherwise than the sform does.
 
 use crate::file::{FileError, error, write_atomically};
 use crate::grid::{Convention, Grid, LabelMap};

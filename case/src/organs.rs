@@ -132,12 +132,38 @@ pub fn cavity(map: &LabelMap, labels: &[u16], o: &OrganOptions) -> Result<TriSur
     // A surface of ~500 vertices needs no fine sampling: 2 mm (it was 1 mm: four times the
     // samples and ~220k vertices for the decimation to remove, 3.4 s of it).
     let field = Field::occupancy(map, labels, 2.0, 4.0)?;
-    let outer = field.surfaces(o.smoothing).into_iter().next().filter(|s| s.volume() > 0.0).ok_or_else(|| {
-        MeshingError::Bad { what: "abdomino-pelvic cavity".into(), problem: "encloses no volume".into() }
-    })?;
+    let outer = field
+        .surfaces(o.smoothing)
+        .into_iter()
+        .next()
+        .filter(|s| s.volume() > 0.0)
+        .ok_or_else(|| MeshingError::Bad { what: CAVITY.into(), problem: "encloses no volume".into() })?;
     let mut s = decimate(&outer, o.cavity_vertices, f64::INFINITY);
     improve(&mut s, 5);
     Ok(s)
+}
+
+/// The cavity's name in errors.
+pub const CAVITY: &str = "abdomino-pelvic cavity";
+
+/// Refuses an organ whose outer wall leaves the cavity. The cavity is one piece, the
+/// largest of its labels' union, so an organ in another piece (a bladder contoured apart
+/// from the rest, with no cavity label between) would be simulated with nothing to hold
+/// it; one that crosses the wall would start the simulation crossed.
+pub fn enclosed(cavity: &TriSurface, organ: &str, wall: &TriSurface) -> Result<(), MeshingError> {
+    let bad = |problem: String| MeshingError::Bad { what: CAVITY.into(), problem };
+    let out = crate::separate::outside(cavity, &wall.vertices).ok_or_else(|| bad("cannot be indexed".into()))?;
+    let Some(&first) = out.first() else { return Ok(()) };
+    let x = wall.vertices[first];
+    Err(bad(format!(
+        "{} of the {}'s {} outer-wall vertices lie outside it, the first at ({:.1}, {:.1}, {:.1}) mm: the cavity is the largest connected piece of the organs' and the cavity's labels (sampled at 2 mm), so the cavity label must surround both organs in one piece",
+        out.len(),
+        organ,
+        wall.vertices.len(),
+        x.x,
+        x.y,
+        x.z
+    )))
 }
 
 #[cfg(test)]

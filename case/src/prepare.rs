@@ -10,7 +10,8 @@ use crate::hollow::{VaginaUterus, length, prefix};
 use crate::insertion::{InsertionError, InsertionOptions, SpacerLine, at_length, insert, open_length, spacers};
 use crate::meshing::{Meshed, MeshingError, fill, mesh_decimated};
 use crate::organs::{
-    OrganOptions, VAGINA_UTERUS, bladder_boundary, bladder_mesh, cavity, vagina_uterus_boundary, vagina_uterus_mesh,
+    OrganOptions, VAGINA_UTERUS, bladder_boundary, bladder_mesh, cavity, enclosed, vagina_uterus_boundary,
+    vagina_uterus_mesh,
 };
 use crate::surface::TriSurface;
 use crate::transform::apply;
@@ -151,6 +152,8 @@ pub fn mesh_organs(
         let vu = join(filling)?;
         Ok((vu, bl?, cav?))
     })?;
+    enclosed(&cav, VAGINA_UTERUS, &vu.boundary[0])?;
+    enclosed(&cav, "bladder", &bl.boundary[0])?;
     Ok(Organs { vagina_uterus: vu, bladder: bl, cavity: cav, lumen })
 }
 
@@ -364,4 +367,38 @@ pub fn prepare(case: &Case, o: &PrepareOptions) -> Result<(Bundle, Timings), Pre
         total_seconds: started.elapsed().as_secs_f64(),
     };
     Ok((bundle, timings))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::anatomy::{Anatomy, SCAN_CENTRE, diagnostic_grid};
+
+    /// A bladder contoured apart from the other organs, with no cavity label around it, is
+    /// not in the cavity's piece: refused, not simulated unconstrained.
+    #[test]
+    fn an_organ_outside_the_cavity_is_refused() {
+        let anatomy = Anatomy::new(65.0, 1.0, V::new(30.0, 22.0, 24.0));
+        let mut map = anatomy.labels(&diagnostic_grid(SCAN_CENTRE));
+        // The bladder's place becomes cavity, and a ball of 10 mm in a corner of the field
+        // of view, clear of the cavity's ellipsoid, becomes the bladder.
+        let corner = V::new(75.0, 52.0, 0.0);
+        for n in 0..map.labels.len() {
+            let [i, j, k] = map.grid.voxel(n);
+            let x = map.grid.world(V::new(i as f64, j as f64, k as f64));
+            if map.labels[n] == 2 {
+                map.labels[n] = 3;
+            } else if (x - corner).norm() <= 10.0 {
+                assert_eq!(map.labels[n], 0, "the corner is outside the cavity");
+                map.labels[n] = 2;
+            }
+        }
+        let labels = OrganLabels { vagina_uterus: 1, bladder: 2, cavity: 3 };
+        let error = match mesh_organs(&map, labels, anatomy.centrelines(), 40.0, &PrepareOptions::default()) {
+            Ok(_) => panic!("a bladder outside the cavity was meshed"),
+            Err(e) => e.to_string(),
+        };
+        assert!(error.starts_with("abdomino-pelvic cavity: ") && error.contains("of the bladder's"), "{error}");
+        assert!(error.contains("outer-wall vertices lie outside it"), "{error}");
+    }
 }

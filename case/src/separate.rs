@@ -123,6 +123,13 @@ pub fn separate(fixed: &TriSurface, moving: &mut TriSurface, side: Side, clearan
     }
 }
 
+/// The points of `points` outside the solid the closed, outward-oriented `surface`
+/// encloses, or `None` if the surface cannot be indexed.
+pub fn outside(surface: &TriSurface, points: &[Vector3<f64>]) -> Option<Vec<usize>> {
+    let mesh = oriented(surface)?;
+    Some((0..points.len()).filter(|&i| !mesh.project_local_point(pv(&points[i]), false).is_inside).collect())
+}
+
 /// The pairs of triangles, one from each surface, that intersect.
 pub fn crossings(a: &TriSurface, b: &TriSurface) -> Vec<(usize, usize)> {
     pairs_touching(a, b, false)
@@ -189,6 +196,17 @@ mod tests {
         let found = self_crossings(&two);
         assert!(!found.is_empty());
         assert!(found.iter().all(|&(a, b)| (a < t.len()) != (b < t.len())), "{found:?}");
+    }
+
+    #[test]
+    fn points_outside_a_closed_surface_are_named() {
+        let (v, t) = sphere(Vector3::zeros(), 10.0, 8);
+        let ball = TriSurface { vertices: v, triangles: t };
+        let points = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(0.0, 11.0, 0.0), Vector3::new(9.0, 0.0, 0.0)];
+        assert_eq!(outside(&ball, &points), Some(vec![1]));
+        // Turned inside out, the ball encloses everything else.
+        let inverted = TriSurface { triangles: ball.triangles.iter().map(|t| [t[0], t[2], t[1]]).collect(), ..ball };
+        assert_eq!(outside(&inverted, &points), Some(vec![0, 2]));
     }
 
     #[test]

@@ -226,7 +226,13 @@ pub async fn run(opts: RunOptions) -> Result<()> {
             } else {
                 eprintln!("writing the report to {}", out.display());
                 let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-                let o = crate::report::ReportOptions { db: opts.db.clone(), out: out.clone(), solution: None, threads };
+                let o = crate::report::ReportOptions {
+                    db: opts.db.clone(),
+                    out: out.clone(),
+                    solution: None,
+                    allow_failed: false,
+                    threads,
+                };
                 crate::report::write_report(&o).await?;
                 eprintln!("report written: open {}", out.join("index.html").display());
                 written = Some(out);

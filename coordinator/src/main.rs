@@ -159,6 +159,11 @@ enum Command {
         /// A solution's id as the report's tables write it (RUN-GENERATION-INDEX).
         #[arg(long)]
         solution: Option<String>,
+        /// Export --solution's deformation even if its simulation did not succeed (a
+        /// loading short of equilibrium, a padding not swept in): no ground truth, but the
+        /// state it reached, with its status and violation in deformation.json.
+        #[arg(long, requires = "solution")]
+        allow_failed: bool,
         /// Threads for simulating the selected solutions again (any number gives the same bits).
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..=brachyfit_fem::parallel::MAX_THREADS))]
         threads: Option<u64>,
@@ -728,7 +733,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             cases::simulate(&scene, &settings, &out, limits)
         }
-        Command::Report { db, out, solution, threads } => {
+        Command::Report { db, out, solution, allow_failed, threads } => {
             logging("warn");
             let solution =
                 solution.map(|s| s.parse()).transpose().map_err(|e: String| anyhow::anyhow!("--solution: {e}"))?;
@@ -738,6 +743,7 @@ fn run(cli: Cli) -> Result<()> {
                 db,
                 out,
                 solution,
+                allow_failed,
                 threads,
             }))
         }

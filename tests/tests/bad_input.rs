@@ -67,6 +67,7 @@ fn bad_values_create_no_database() {
     fails_with(&["simulate", "--scene", missing, "--out", out, "--threads", "257"], "257 is not in 1..=256");
     fails_with(&["report", "--db", db, "--out", out], "does not exist");
     fails_with(&["report", "--db", db, "--out", out, "--solution", "1-2"], "RUN-GENERATION-INDEX");
+    fails_with(&["report", "--db", db, "--out", out, "--allow-failed"], "--solution <SOLUTION>");
     // A reader given an empty file says so, and leaves it empty rather than making a store of it.
     let empty = scratch.path("empty.db");
     std::fs::write(&empty, b"").unwrap();

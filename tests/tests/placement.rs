@@ -42,18 +42,29 @@ fn picture(stem: &std::path::Path, size: (u32, u32)) {
     assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"), "{}", stem.display());
 }
 
-/// `brachyfit report` on the run's store, with one stored evaluation's deformation field:
-/// every file it promises exists and parses, and the solutions it simulated again came
-/// back to their stored bits.
+/// `brachyfit report` on the run's store, with one stored evaluation's deformation field
+/// (refused without `--allow-failed`, as the evaluation did not succeed): every file it
+/// promises exists and parses, and the solutions it simulated again came back to their
+/// stored bits.
 fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: &Value) {
     let out = scratch.path("report");
     let c: Vec<&str> = rows[0].split(',').collect();
     let chosen = format!("1-{}-{}", c[1], c[2]);
+    // The run's evaluations stop at a small iteration budget, short of equilibrium.
+    let stored: f64 = c[6].parse().unwrap();
+    assert!(stored > 0.0, "{}", rows[0]);
     let args = ["report", "--db", db.to_str().unwrap(), "--out", out.to_str().unwrap()];
     let bad = run("brachyfit", &[&args[..], &["--solution", "1-99-0"]].concat());
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("no evaluation 1-99-0"));
     assert!(!out.exists());
-    let made = last_json(&run("brachyfit", &[&args[..], &["--solution", &chosen]].concat()));
+    // A simulation that did not succeed is no ground truth: refused before the report's
+    // simulations, with nothing written, unless asked for.
+    let bad = run("brachyfit", &[&args[..], &["--solution", &chosen]].concat());
+    let said = String::from_utf8_lossy(&bad.stderr);
+    let refused = format!("--solution {chosen}: its simulation did not succeed");
+    assert!(!bad.status.success() && said.contains(&refused), "{said}");
+    assert!(!out.exists());
+    let made = last_json(&run("brachyfit", &[&args[..], &["--solution", &chosen, "--allow-failed"]].concat()));
     eprintln!("{made}");
     let again = run("brachyfit", &args);
     assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("already exists"));
@@ -109,6 +120,9 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
     assert_eq!(warped.grid.dims, planning.grid.dims);
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(field.join("deformation.json")).unwrap()).unwrap();
+    assert_eq!(summary["status"], "not-converged", "{summary}");
+    assert_eq!(summary["violation"].as_f64().map(f64::to_bits), Some(stored.to_bits()), "{summary}");
+    assert_eq!(summary["reproduced"], true, "{summary}");
     for d in summary["warped_dice"].as_array().unwrap() {
         assert!(d.as_f64().unwrap() > 0.8, "the warped labels and the simulated organs: {summary}");
     }

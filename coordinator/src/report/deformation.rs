@@ -5,6 +5,7 @@
 use anyhow::{Context, Result, anyhow};
 use brachyfit_case::bundle::Bundle;
 use brachyfit_case::dvf::{Mapped, SIGMA, field, warp};
+use brachyfit_case::evaluation::Scored;
 use brachyfit_case::grid::{Convention, LabelMap};
 use nalgebra::Vector3;
 use std::path::Path;
@@ -13,6 +14,12 @@ use std::path::Path;
 #[derive(serde::Serialize)]
 struct Summary<'a> {
     convention: &'a str,
+    /// How the solution's simulation ended when simulated again for this field (with
+    /// violation 0 unless `--allow-failed`), and whether its objectives and violation
+    /// came back to the stored bits.
+    status: String,
+    violation: f64,
+    reproduced: bool,
     sigma_mm: f64,
     /// Planning voxels the field interpolates from each organ's tetrahedra.
     interpolated_voxels: [usize; 2],
@@ -27,7 +34,8 @@ pub const CONVENTION: &str = "ITK displacement field: fixed image = planning sca
      a planning point x corresponds to x + u(x) in the diagnostic scan; components in LPS millimetres \
      (ITK's physical frame, whatever the case's convention), float32, NIfTI vector intent (1007), dims (nx, ny, nz, 1, 3)";
 
-pub fn write(dir: &Path, bundle: &Bundle, positions: &[Vec<Vector3<f64>>], targets: &LabelMap) -> Result<()> {
+pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, targets: &LabelMap) -> Result<()> {
+    let positions = &scored.positions;
     let diagnostic = bundle.diagnostic.as_ref().ok_or_else(|| {
         anyhow!("scene {} was prepared before scenes kept the diagnostic frame; prepare its case again", bundle.case)
     })?;
@@ -68,6 +76,9 @@ pub fn write(dir: &Path, bundle: &Bundle, positions: &[Vec<Vector3<f64>>], targe
     });
     let summary = Summary {
         convention: CONVENTION,
+        status: scored.status.name().to_string(),
+        violation: scored.violation,
+        reproduced,
         sigma_mm: SIGMA,
         interpolated_voxels: std::array::from_fn(|k| f.source.iter().filter(|&&s| s == k as u8 + 1).count()),
         warped_dice,

@@ -34,6 +34,8 @@ pub struct ReportOptions {
     pub db: PathBuf,
     pub out: PathBuf,
     pub solution: Option<Id>,
+    /// Export the solution's deformation even if its simulation did not succeed.
+    pub allow_failed: bool,
     /// Threads for the re-simulations (any number gives the same bits).
     pub threads: usize,
 }
@@ -66,6 +68,15 @@ pub struct Case {
     pub stops: u64,
 }
 
+impl Case {
+    /// The stored scene, checked against its digest.
+    fn decode(&self) -> Result<Bundle> {
+        let (bundle, _) = Bundle::from_file_bytes(&self.bundle, Some(&self.scene))
+            .map_err(|e| anyhow::anyhow!("case {}'s stored scene: {e}", self.name))?;
+        Ok(bundle)
+    }
+}
+
 /// A selected solution simulated again.
 pub struct Resimulated {
     pub id: Id,
@@ -93,7 +104,7 @@ pub async fn write_report(o: &ReportOptions) -> Result<Vec<String>> {
     let store = Store::open(&o.db, false).await?;
     let cases = read(&store, &o.db).await?;
     if let Some(id) = o.solution {
-        if !cases.iter().any(|c| c.solutions.iter().any(|s| s.id == id)) {
+        let Some((case, s)) = cases.iter().find_map(|c| c.solutions.iter().find(|s| s.id == id).map(|s| (c, s))) else {
             bail!(
                 "--solution {id}: {} has no evaluation {id} with a result (run {}, generation {}, index {})",
                 o.db.display(),
@@ -101,13 +112,28 @@ pub async fn write_report(o: &ReportOptions) -> Result<Vec<String>> {
                 id.generation,
                 id.index
             );
+        };
+        // Checked before the hours of simulating the report's solutions again.
+        if s.violation != 0.0 && !o.allow_failed {
+            bail!(
+                "--solution {id}: its simulation did not succeed ({}, violation {}), so its end state is no equilibrium and no ground truth; choose one with violation 0 (the front's solutions, listed in each case's solutions.csv), or pass --allow-failed for the state it reached",
+                s.status,
+                s.violation
+            );
+        }
+        if case.decode()?.diagnostic.is_none() {
+            bail!(
+                "--solution {id}: case {}'s scene was prepared before scenes kept the diagnostic frame, which the deformation maps to; prepare the case again",
+                case.name
+            );
         }
     }
-    let (out, solution, threads) = (o.out.clone(), o.solution, o.threads);
+    let chosen = o.solution.map(|id| Chosen { id, allow_failed: o.allow_failed });
+    let (out, threads) = (o.out.clone(), o.threads);
     tokio::task::spawn_blocking(move || {
         let mut names = Vec::new();
         brachyfit_case::file::write_folder_atomically(&out, |dir: &Path| -> Result<()> {
-            names = write(dir, &cases, solution, threads)?;
+            names = write(dir, &cases, chosen, threads)?;
             Ok(())
         })
         .map(|()| names)
@@ -221,22 +247,28 @@ pub struct Written {
     pub start_hypervolume: f64,
 }
 
-fn write(dir: &Path, cases: &[Case], chosen: Option<Id>, threads: usize) -> Result<Vec<String>> {
+/// The solution whose deformation is exported (`--solution`, `--allow-failed`).
+#[derive(Clone, Copy)]
+struct Chosen {
+    id: Id,
+    allow_failed: bool,
+}
+
+fn write(dir: &Path, cases: &[Case], chosen: Option<Chosen>, threads: usize) -> Result<Vec<String>> {
     let names = folders(cases);
     let mut written = Vec::new();
     for (case, folder) in cases.iter().zip(&names) {
         written.push(write_case(dir, folder, case, chosen, threads)?);
     }
-    page::index(dir, cases, &written, chosen)?;
+    page::index(dir, cases, &written, chosen.map(|c| c.id))?;
     Ok(names)
 }
 
 /// One case's folder in `dir` (and, if `chosen` is one of its solutions, its deformation).
-fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads: usize) -> Result<Written> {
+fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Chosen>, threads: usize) -> Result<Written> {
     let out = &dir.join(folder);
     std::fs::create_dir_all(out.join("meshes")).with_context(|| format!("creating {}", out.display()))?;
-    let (bundle, _) = Bundle::from_file_bytes(&case.bundle, Some(&case.scene))
-        .map_err(|e| anyhow::anyhow!("case {}'s stored scene: {e}", case.name))?;
+    let bundle = case.decode()?;
     // One evaluation per distinct bound on the runs' solves (a case's runs may differ in
     // their iteration budgets), each preparing the targets (half a second).
     let bound = |run: &Run| (run.iterations, run.timeout_seconds.to_bits());
@@ -260,7 +292,7 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
     let (start_dice, start_rms) = crate::cases::start_score(&evaluations[0].1);
     let fronts = front::fronts(&case.solutions);
     let mut wanted: Vec<usize> = fronts.selected.clone();
-    let chosen_here = chosen.and_then(|id| case.solutions.iter().position(|s| s.id == id));
+    let chosen_here = chosen.and_then(|c| case.solutions.iter().position(|s| s.id == c.id));
     for i in fronts.best_average.into_iter().chain(chosen_here) {
         if !wanted.contains(&i) {
             wanted.push(i);
@@ -303,13 +335,21 @@ fn write_case(dir: &Path, folder: &str, case: &Case, chosen: Option<Id>, threads
     let v = views::Views { case: &case.name, convention: b.convention, targets: &targets, labels, solutions: shown };
     render!(&out.join("views"), views::SIZE, |root: &_| views::draw(root, &v))?;
     page::tables(&out, case, &fronts, &resimulated)?;
-    if let Some(i) = chosen_here {
+    if let Some((i, c)) = chosen_here.zip(chosen) {
         let id = case.solutions[i].id;
         let r = resimulated.iter().find(|r| r.id == id).expect("the chosen solution was simulated");
         let Some(scored) = &r.scored else {
             bail!("--solution {id}: its simulation failed again: {}", r.error.as_deref().unwrap_or("no result"));
         };
-        deformation::write(&dir.join(format!("solution-{id}")), b, &scored.positions, &targets)?;
+        // A stored success simulated again by another build can come back failed.
+        if scored.violation != 0.0 && !c.allow_failed {
+            bail!(
+                "--solution {id}: simulated again, it did not succeed ({}, violation {}), so its end state is no ground truth",
+                scored.status,
+                scored.violation
+            );
+        }
+        deformation::write(&dir.join(format!("solution-{id}")), b, scored, r.reproduced, &targets)?;
     }
 
     Ok(Written { folder: folder.to_string(), fronts, start_dice, start_rms, resimulated, progress, start_hypervolume })
