@@ -86,9 +86,11 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
     };
     let text = serde_json::to_string_pretty(&summary)?;
     std::fs::write(dir.join("deformation.json"), text).with_context(|| format!("writing {}", dir.display()))?;
+    // `dir` is inside the report's temporary folder, renamed when the report is whole:
+    // the folder's own name is the one that will exist.
     eprintln!(
-        "deformation field written to {}: warped diagnostic labels against the simulated organs, Dice {:.3} / {:.3}",
-        dir.display(),
+        "deformation field written to the report's {}: warped diagnostic labels against the simulated organs, Dice {:.3} / {:.3}",
+        dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned()),
         warped_dice[0],
         warped_dice[1]
     );
