@@ -17,7 +17,7 @@ struct Summary<'a> {
     /// How the solution's simulation ended when simulated again for this field (with
     /// violation 0 unless `--allow-failed`), and whether its objectives and violation
     /// came back to the stored bits.
-    status: String,
+    status: &'static str,
     violation: f64,
     reproduced: bool,
     sigma_mm: f64,
@@ -76,7 +76,7 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
     });
     let summary = Summary {
         convention: CONVENTION,
-        status: scored.status.name().to_string(),
+        status: scored.status.name(),
         violation: scored.violation,
         reproduced,
         sigma_mm: SIGMA,
@@ -90,7 +90,7 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
     // the folder's own name is the one that will exist.
     eprintln!(
         "deformation field written to the report's {}: warped diagnostic labels against the simulated organs, Dice {:.3} / {:.3}",
-        dir.file_name().map_or_else(|| dir.display().to_string(), |n| n.to_string_lossy().into_owned()),
+        dir.file_name().unwrap_or(dir.as_os_str()).to_string_lossy(),
         warped_dice[0],
         warped_dice[1]
     );
