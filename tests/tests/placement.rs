@@ -126,6 +126,11 @@ fn check_report(scratch: &Scratch, db: &std::path::Path, rows: &[&str], report: 
     for d in summary["warped_dice"].as_array().unwrap() {
         assert!(d.as_f64().unwrap() > 0.8, "the warped labels and the simulated organs: {summary}");
     }
+    // Both organs have lumens, filled from their walls; the field folds in few voxels.
+    for n in summary["lumen_voxels"].as_array().unwrap() {
+        assert!(n.as_u64().unwrap() > 0, "{summary}");
+    }
+    assert!(summary["folded_voxels"].as_u64().unwrap() < (nx * ny * nz / 100) as u64, "{summary}");
     for organ in ["vagina-uterus", "bladder"] {
         vtu_points(&field.join(format!("{organ}-simulated.vtu")));
     }

@@ -4,7 +4,7 @@
 
 use anyhow::{Context, Result, anyhow};
 use brachyfit_case::bundle::Bundle;
-use brachyfit_case::dvf::{Mapped, SIGMA, field, warp};
+use brachyfit_case::dvf::{EXTENSION_SPACING, Mapped, field, warp};
 use brachyfit_case::evaluation::Scored;
 use brachyfit_case::grid::{Convention, LabelMap};
 use nalgebra::Vector3;
@@ -20,14 +20,21 @@ struct Summary<'a> {
     status: &'static str,
     violation: f64,
     reproduced: bool,
-    sigma_mm: f64,
+    /// The spacing aimed at for the extension between the organs and the cavity's wall.
+    extension_spacing_mm: f64,
+    /// The steps the organs' motion was cut into for the extension.
+    extension_steps: usize,
     /// Planning voxels the field interpolates from each organ's tetrahedra.
     interpolated_voxels: [usize; 2],
+    /// Planning voxels of each organ's lumen, filled from its walls.
+    lumen_voxels: [usize; 2],
     /// Dice of each organ's label in the warped diagnostic map against its simulated mask
     /// (the outer wall's region, as the objectives score): how far the diagnostic label map
     /// and the organ's mesh agree, after the deformation.
     warped_dice: [f64; 2],
     max_displacement_mm: f64,
+    /// Planning voxels where the field folds (its Jacobian determinant is not positive).
+    folded_voxels: usize,
 }
 
 pub const CONVENTION: &str = "ITK displacement field: fixed image = planning scan, moving image = diagnostic scan; \
@@ -52,7 +59,19 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
         .zip(&diagnostic.nodes)
         .map(|((b, x), d)| Mapped { tets: &b.mesh.tets, deformed: x, diagnostic: d })
         .collect();
-    let f = field(&targets.grid, &organs, &to_diagnostic, SIGMA);
+    // The simulated organs' masks say which voxels are an organ's and so which are its lumen.
+    let simulated = crate::cases::write_state(bundle, positions, dir, "simulated")?;
+    let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
+    let interior: Vec<u8> =
+        simulated.labels.iter().map(|l| labels.iter().position(|m| m == l).map_or(0, |k| k as u8 + 1)).collect();
+    let cavity = bundle
+        .scene
+        .rigid
+        .iter()
+        .find(|r| r.name == "cavity")
+        .ok_or_else(|| anyhow!("scene {} has no rigid surface named cavity", bundle.case))?;
+    let f = field(&targets.grid, &organs, &interior, (&cavity.vertices, &cavity.triangles), &to_diagnostic)
+        .map_err(|e| anyhow!("scene {}: {e}", bundle.case))?;
     // ITK's frame is LPS; a RAS case's vectors turn by the flip of x and y.
     let flip =
         if bundle.convention == Convention::Ras { Vector3::new(-1.0, -1.0, 1.0) } else { Vector3::new(1.0, 1.0, 1.0) };
@@ -66,8 +85,6 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
     )?;
     let warped = warp(&diagnostic.labels().map_err(anyhow::Error::msg)?, &f);
     brachyfit_case::nifti::write_labels(&dir.join("warped-diagnostic.nii.gz"), &warped, bundle.convention)?;
-    let simulated = crate::cases::write_state(bundle, positions, dir, "simulated")?;
-    let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
     let warped_dice: [f64; 2] = std::array::from_fn(|k| {
         let l = labels[k];
         let both = simulated.labels.iter().zip(&warped.labels).filter(|(a, b)| **a == l && **b == l).count();
@@ -79,10 +96,13 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
         status: scored.status.name(),
         violation: scored.violation,
         reproduced,
-        sigma_mm: SIGMA,
-        interpolated_voxels: std::array::from_fn(|k| f.source.iter().filter(|&&s| s == k as u8 + 1).count()),
+        extension_spacing_mm: EXTENSION_SPACING,
+        extension_steps: f.steps,
+        interpolated_voxels: std::array::from_fn(|k| f.voxels(k).0),
+        lumen_voxels: std::array::from_fn(|k| f.voxels(k).1),
         warped_dice,
         max_displacement_mm: f.displacement.iter().map(|u| u.norm()).fold(0.0, f64::max),
+        folded_voxels: f.folded(),
     };
     let text = serde_json::to_string_pretty(&summary)?;
     std::fs::write(dir.join("deformation.json"), text).with_context(|| format!("writing {}", dir.display()))?;
