@@ -12,12 +12,12 @@
 //!   with the organ around it;
 //! - between the organs and the abdomino-pelvic cavity's wall, the scene's rigid boundary,
 //!   the tissue (fat, bowel, the rectum) is not modelled either. The organs' motion is cut
-//!   into straight steps of at most 2 mm (`EXTENSION_SPACING`), each extended harmonically
-//!   to the wall on a grid of about that spacing, and each planning point follows the steps
-//!   back. Beyond the wall the field is the rigid map. One extension of the whole motion, organs moving
-//!   further than they are wide, would fold behind them and land points outside an organ in
-//!   its diagnostic label, a ghost of it; composed small steps hardly fold
-//!   (`Field::folded` counts where they do).
+//!   into straight steps of at most 2 mm (`EXTENSION_SPACING`; at most `MAX_STEPS` of them),
+//!   each extended harmonically to the wall on a grid of about that spacing, and each
+//!   planning point follows the steps back. Beyond the wall the field is the rigid map. One
+//!   extension of the whole motion, organs moving further than they are wide, would fold
+//!   behind them and land points outside an organ in its diagnostic label, a ghost of it;
+//!   composed small steps hardly fold (`Field::folded` counts where they do).
 //!
 //! The field follows ITK's displacement-field convention: fixed image = planning, moving
 //! image = diagnostic, and a planning point `x` corresponds to `x + u(x)` in the diagnostic
@@ -226,7 +226,8 @@ pub const MAX_STEPS: usize = 64;
 /// would fold behind an organ that moved further than it is wide (the extension falls from
 /// the organ's motion to nothing within about its width); composed small steps hardly fold.
 /// On `patient1-venezia` (up to 63 mm) 8 steps left 5,164 voxels more than 3 mm outside the
-/// simulated vagina-uterus in its warped label, 32 steps (2 mm each) 2,885, 64 steps 2,562.
+/// simulated vagina-uterus in its warped label, 32 steps (about 2 mm each) 2,885, 64 steps
+/// 2,562.
 fn follow_back(
     grid: &Grid,
     motion: &[(V, V)],
@@ -275,7 +276,8 @@ fn follow_back(
 }
 
 /// `values` on `grid`'s voxel centres, interpolated trilinearly at `p` (world); zero beyond
-/// the outermost centres, the planning grid's edge: a point carried past it stops there.
+/// the outermost centres (at the planning grid's edge or a few voxels past it): a point
+/// carried past them stops there.
 fn trilinear(grid: &Grid, to_index: &Matrix4<f64>, values: &[V], p: &V) -> V {
     let q = apply(to_index, p);
     if !(0..3).all(|a| q[a] >= 0.0 && q[a] <= (grid.dims[a] - 1) as f64) {
@@ -303,8 +305,9 @@ fn trilinear(grid: &Grid, to_index: &Matrix4<f64>, values: &[V], p: &V) -> V {
 /// neighbours, weighted by the inverse squared spacing), the voxels `fixed` takes holding
 /// theirs; a free voxel's other neighbours take no part (no flux through them: where an
 /// organ's wall is thinner than the voxels, its lumen meets the outside between their
-/// centres). Harmonic, the solution reproduces an affine field exactly and is otherwise the
-/// smoothest that meets the fixed values. A connected piece of free voxels without a fixed
+/// centres). Harmonic, the solution is the smoothest that meets the fixed values, and where
+/// the free voxels are walled in by fixed ones it reproduces an affine field exactly (the
+/// no-flux rule does not: it holds the field level across a missing neighbour). A connected piece of free voxels without a fixed
 /// neighbour has nothing to follow and is left as it was; the voxels solved are returned.
 fn harmonic(grid: &Grid, free: impl Fn(usize) -> bool, fixed: impl Fn(usize) -> bool, values: &mut [V]) -> Vec<usize> {
     let Some((lo, hi)) = grid.bounds_of(&free) else {
@@ -426,7 +429,8 @@ fn conjugate_gradient(product: &dyn Fn(&[f64], &mut [f64]), diagonal: &[f64], b:
     let mut p = z.clone();
     let mut rz = dot(&r, &z);
     let mut q = vec![0.0; m];
-    // Converged long before on a lumen's Laplacian; the cap only bounds a pathological one.
+    // A lumen's or a step's Laplacian converges long before; the cap only bounds the work of
+    // a pathological one, whose last iterate is kept.
     for _ in 0..10_000 {
         product(&p, &mut q);
         let alpha = rz / dot(&p, &q);
@@ -606,5 +610,23 @@ mod tests {
         let ghost = (0..grid.len()).filter(|&v| before(v).norm() > b + 6.0 && warped.labels[v] == 5).count();
         let folded = f.folded();
         assert!(ghost == 0 && folded < grid.len() / 1000, "{ghost} voxels of a ghost organ, {folded} folded");
+    }
+
+    #[test]
+    fn a_field_that_folds_is_counted_where_it_folds() {
+        let grid = Grid::axis_aligned([10, 8, 6], [1.0, 2.0, 3.0], V::new(-5.0, 0.0, 0.0));
+        let field = |u: &dyn Fn(V) -> V| Field {
+            grid: grid.clone(),
+            displacement: (0..grid.len()).map(|v| u(grid.centre(v))).collect(),
+            source: vec![Source::Extended; grid.len()],
+            steps: 1,
+        };
+        // The interior voxels, those with both neighbours on every axis: 8 x 6 x 4.
+        assert_eq!(field(&|x| V::new(0.3 * x.y, -0.2 * x.z, 5.0)).folded(), 0);
+        // x -> x - 2x turns x over: every interior voxel folds.
+        assert_eq!(field(&|x| V::new(-2.0 * x.x, 0.0, 0.0)).folded(), 192);
+        // Folded only where x < 0: the map x -> x - 2 min(x, 0) keeps x > 0 and turns x < 0
+        // over, and the voxel at x = 0 is counted by its central difference (1 - 1 = 0).
+        assert_eq!(field(&|x| V::new(-2.0 * x.x.min(0.0), 0.0, 0.0)).folded(), 4 * 6 * 4 + 6 * 4);
     }
 }
