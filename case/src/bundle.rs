@@ -134,7 +134,16 @@ pub struct Report {
     pub start_dice: [f64; 2],
 }
 
+/// The name of the scene's rigid surface that is the abdomino-pelvic cavity, the boundary
+/// beyond which nothing moves.
+pub const CAVITY: &str = "cavity";
+
 impl Bundle {
+    /// The scene's cavity surface (planning frame), by its name.
+    pub fn cavity(&self) -> Option<&brachyfit_fem::scene::RigidSurface> {
+        self.scene.rigid.iter().find(|r| r.name == CAVITY)
+    }
+
     /// The canonical bytes (compact JSON), which the digest is taken over.
     pub fn canonical_bytes(&self) -> Vec<u8> {
         serde_json::to_vec(self).expect("a bundle always serialises")

@@ -307,8 +307,9 @@ fn trilinear(grid: &Grid, to_index: &Matrix4<f64>, values: &[V], p: &V) -> V {
 /// organ's wall is thinner than the voxels, its lumen meets the outside between their
 /// centres). Harmonic, the solution is the smoothest that meets the fixed values, and where
 /// the free voxels are walled in by fixed ones it reproduces an affine field exactly (the
-/// no-flux rule does not: it holds the field level across a missing neighbour). A connected piece of free voxels without a fixed
-/// neighbour has nothing to follow and is left as it was; the voxels solved are returned.
+/// no-flux rule does not: it holds the field level across a missing neighbour). A connected
+/// piece of free voxels without a fixed neighbour has nothing to follow and is left as it
+/// was; the voxels solved are returned.
 fn harmonic(grid: &Grid, free: impl Fn(usize) -> bool, fixed: impl Fn(usize) -> bool, values: &mut [V]) -> Vec<usize> {
     let Some((lo, hi)) = grid.bounds_of(&free) else {
         return Vec::new();

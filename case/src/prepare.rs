@@ -3,7 +3,7 @@
 //! by the applicator's insertion, and bundled with the planning contours they are scored
 //! against.
 
-use crate::bundle::{Bundle, Diagnostic, FORMAT, Report, Targets, encode};
+use crate::bundle::{Bundle, CAVITY, Diagnostic, FORMAT, Report, Targets, encode};
 use crate::definition::Case;
 use crate::grid::LabelMap;
 use crate::hollow::{VaginaUterus, length, prefix};
@@ -206,7 +206,7 @@ pub fn assemble(
     bl.fix_base(o.fixed[1], o.anchored[1]);
     let fixed_nodes = [vu.fixed.iter().filter(|&&f| f != 0).count(), bl.fixed.iter().filter(|&&f| f != 0).count()];
     let cavity = RigidSurface {
-        name: "cavity".into(),
+        name: CAVITY.into(),
         vertices: organs.cavity.vertices.iter().map(|x| apply(transform, x)).collect(),
         triangles: organs.cavity.triangles.clone(),
     };

@@ -64,12 +64,9 @@ pub fn write(dir: &Path, bundle: &Bundle, scored: &Scored, reproduced: bool, tar
     let labels = [bundle.targets.vagina_uterus, bundle.targets.bladder];
     let interior: Vec<u8> =
         simulated.labels.iter().map(|l| labels.iter().position(|m| m == l).map_or(0, |k| k as u8 + 1)).collect();
-    let cavity = bundle
-        .scene
-        .rigid
-        .iter()
-        .find(|r| r.name == "cavity")
-        .ok_or_else(|| anyhow!("scene {} has no rigid surface named cavity", bundle.case))?;
+    let cavity = bundle.cavity().ok_or_else(|| {
+        anyhow!("scene {} has no rigid surface named {}", bundle.case, brachyfit_case::bundle::CAVITY)
+    })?;
     let f = field(&targets.grid, &organs, &interior, (&cavity.vertices, &cavity.triangles), &to_diagnostic)
         .map_err(|e| anyhow!("scene {}: {e}", bundle.case))?;
     // ITK's frame is LPS; a RAS case's vectors turn by the flip of x and y.
